@@ -1,0 +1,13 @@
+# make data: a modest default (tens of scenes, a few simulated seconds each).
+name: default
+version: 1
+seed: 0
+num_train: 20
+num_valid: 2
+num_test: 4
+duration: 4.0
+fps: 50
+store: ${paths.dataset}/${.name}-v${.version}.zarr
+frames_per_chunk: 16
+viscosity_sweep: []
+workers: 2

@@ -1,0 +1,11 @@
+# lfcc estimate: viscosity by backpropagation through a trained model.
+defaults:
+  - schema_estimate
+  - common
+  - dataset: default
+  - model: cconv
+  - train: default
+  - eval: default
+  - _self_
+
+stage: estimate

@@ -1,0 +1,11 @@
+# lfcc eval: stage 5 (Table 1/2 metrics, rollouts, timing).
+defaults:
+  - schema_eval
+  - common
+  - dataset: default
+  - model: cconv
+  - train: default
+  - eval: default
+  - _self_
+
+stage: eval

@@ -1,0 +1,7 @@
+checkpoint: null
+split: test
+init_stride: 5
+horizons: [1, 5, 10, 20, 50, 100]
+sequence_end_frames: 10
+timing_repeats: 5
+max_scenes: null

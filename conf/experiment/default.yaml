@@ -1,0 +1,5 @@
+# @package _global_
+# The paper's network with the reference training recipe.
+defaults:
+  - override /model: cconv
+  - override /train: default

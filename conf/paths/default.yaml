@@ -1,0 +1,9 @@
+# One root for every artifact; LFCC_ROOT overrides the default ./lfcc-out.
+root: ${oc.env:LFCC_ROOT,./lfcc-out}
+scenes: ${.root}/scenes
+dataset: ${.root}/dataset
+checkpoints: ${.root}/checkpoints
+eval: ${.root}/eval
+reports: ${.root}/reports
+mlruns: ${.root}/mlruns
+runs: ${.root}/runs

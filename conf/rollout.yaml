@@ -1,0 +1,11 @@
+# lfcc rollout: the learned simulator on a scene, exported.
+defaults:
+  - schema_rollout
+  - common
+  - dataset: default
+  - model: cconv
+  - train: default
+  - eval: default
+  - _self_
+
+stage: rollout

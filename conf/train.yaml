@@ -1,0 +1,10 @@
+# lfcc train [+experiment=NAME]: stage 4.
+defaults:
+  - schema_train
+  - common
+  - dataset: default
+  - model: cconv
+  - train: default
+  - _self_
+
+stage: train

@@ -1,0 +1,96 @@
+// Continuous convolution (Ummenhofer et al. 2020, eq. 7-9), split in two ops so the
+// geometry of a step is computed once and shared by every layer on the same
+// point sets and neighbour list.
+//
+//   out[q] = sum_{p in row q} sum_{c < C} coef[p, c] * W[tap[p, c]]^T f[nbr[p]]
+//   coef[p, c] = a(d_p) w_c(u(d_p)) / psi_q,    d_p = x_nbr[p] - x_q
+//
+// lfcc::cconv_geometry(inp_positions [Nin,3], out_positions [Nq,3], extents [] or [Nq],
+//     neighbors_index [P] int64, neighbors_row_splits [Nq+1] int64, kernel_size (kz,ky,kx),
+//     interpolation "linear"|"linear_border"|"nearest",
+//     mapping "ball_to_cube_volume_preserving"|"ball_to_cube_radial"|"identity",
+//     align_corners, window "poly6"|"none", normalize)
+//   -> corner_weight [P, C] (positions' dtype), corner_index [P, C] int32 (flat filter tap);
+//   C = 8 (linear, linear_border) or 1 (nearest).
+//   u = grid coordinate of Lambda(2 d / extent) (mapping.h, interpolation.h);
+//   a = clamp((1 - |d|^2 / R^2)^3, 0, 1) with R = extent / 2 for "poly6", else 1;
+//   psi_q = sum of a over row q if normalize (Open3D: unchanged where psi_q == 0), else 1.
+// lfcc::cconv_geometry_backward(grad_corner_weight, <the same inputs>)
+//   -> grad_inp_positions [Nin,3], grad_out_positions [Nq,3], grad_extents (extents' shape).
+//   Exact, through the mapping, the interpolation weights, the window and psi.
+//
+// lfcc::cconv_apply(filters [kz,ky,kx,Cin,Cout], inp_features [Nin,Cin], corner_index,
+//     corner_weight, neighbors_index, neighbors_row_splits) -> out [Nq, Cout]
+//   Per block of output rows: a patch [rows, kz*ky*kx*Cin] built in cache, then one GEMM.
+// lfcc::cconv_apply_backward(grad_out, <the same inputs>, output_mask[3])
+//   -> grad_filters, grad_inp_features, grad_corner_weight (undefined where not asked).
+//
+// dtypes: float32 or float64, the same for positions, extents, features and filters.
+#pragma once
+
+#include <torch/types.h>
+
+#include <cstdint>
+
+#include "interpolation.h"
+#include "mapping.h"
+
+namespace lfcc {
+
+struct GeometryOptions {
+  int K[3];  // x, y, z
+  Interpolation interpolation;
+  Mapping mapping;
+  bool align_corners;
+  bool window;
+  bool normalize;
+};
+
+GeometryOptions parse_geometry_options(at::IntArrayRef kernel_size, c10::string_view interpolation,
+                                       c10::string_view mapping, bool align_corners,
+                                       c10::string_view window, bool normalize);
+
+template <typename T>
+struct PairGeometry {
+  int32_t idx[8];
+  T w[8];
+  T dw[8 * 3];  // dw/dd
+  T a;
+  T da[3];  // da/dd
+};
+
+// Geometry of one neighbour pair with relative position d and filter extent e.
+template <typename T>
+inline void pair_geometry(const GeometryOptions& o, const T* d, T e, bool grad, PairGeometry<T>& g) {
+  const T inv_e = T(1) / e;
+  T p[3], q[3], u[3], J[9], dwdu[8 * 3];
+  for (int j = 0; j < 3; ++j) p[j] = T(2) * d[j] * inv_e;
+  map_to_cube(o.mapping, p, q, grad ? J : nullptr);
+  for (int a = 0; a < 3; ++a) u[a] = grid_coordinate(q[a], o.K[a], o.align_corners);
+  interpolate(o.interpolation, u, o.K, g.idx, g.w, grad ? dwdu : nullptr);
+  const T r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+  g.a = T(1);
+  g.da[0] = g.da[1] = g.da[2] = T(0);
+  if (o.window) {
+    const T t = T(1) - T(4) * r2 * inv_e * inv_e;
+    g.a = t > T(0) ? t * t * t : T(0);
+    if (grad && t > T(0))
+      for (int j = 0; j < 3; ++j) g.da[j] = T(3) * t * t * (-T(8) * d[j] * inv_e * inv_e);
+  }
+  if (!grad) return;
+  T dudd[9];
+  for (int a = 0; a < 3; ++a) {
+    const T s = grid_scale<T>(o.K[a], o.align_corners) * T(2) * inv_e;
+    for (int j = 0; j < 3; ++j) dudd[a * 3 + j] = s * J[a * 3 + j];
+  }
+  const int C = taps_per_point(o.interpolation);
+  for (int c = 0; c < C; ++c)
+    for (int j = 0; j < 3; ++j)
+      g.dw[c * 3 + j] = dwdu[c * 3 + 0] * dudd[0 * 3 + j] + dwdu[c * 3 + 1] * dudd[1 * 3 + j] +
+                        dwdu[c * 3 + 2] * dudd[2 * 3 + j];
+}
+
+void check_neighbors(const at::Tensor& neighbors_index, const at::Tensor& neighbors_row_splits,
+                     int64_t num_inp, int64_t num_out);
+
+}  // namespace lfcc

@@ -1,0 +1,200 @@
+// CPU kernels of lfcc::cconv_apply and its backward (semantics in cconv.h).
+//
+// Forward, per block of output rows sized to stay in L2: patch[r, tap*Cin + ci] =
+// sum over the row's pairs and taps of coef * f[nbr, ci]; then out = patch @ W with
+// W viewed as [taps*Cin, Cout] (one GEMM per block, single-threaded inside the
+// parallel region). Backward: dPatch = gout @ W^T per block gives both the feature
+// gradient (scattered into per-thread buffers) and the corner-weight gradient
+// (dot products); the filter gradient is patch^T @ gout accumulated per thread.
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+#include "cconv.h"
+
+namespace lfcc {
+namespace {
+
+struct ApplyInputs {
+  at::Tensor W2d, feat, cidx, cw, nbr, rs;
+  int64_t num_out, cin, cout, taps, C;
+};
+
+ApplyInputs check_apply(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
+                        const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
+                        const at::Tensor& neighbors_row_splits) {
+  TORCH_CHECK(filters.dim() == 5, "filters must be [kz, ky, kx, Cin, Cout]");
+  TORCH_CHECK(inp_features.dim() == 2 && inp_features.size(1) == filters.size(3),
+              "inp_features must be [Nin, Cin] with Cin = filters.shape[3] = ", filters.size(3));
+  const auto dt = filters.scalar_type();
+  TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, "filters must be float32 or float64");
+  TORCH_CHECK(inp_features.scalar_type() == dt && corner_weight.scalar_type() == dt,
+              "filters, features and corner weights must share one dtype");
+  TORCH_CHECK(corner_index.scalar_type() == at::kInt, "corner_index must be int32");
+  const int64_t P = neighbors_index.size(0);
+  TORCH_CHECK(corner_index.dim() == 2 && corner_index.size(0) == P && corner_weight.sizes() == corner_index.sizes(),
+              "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)");
+  const int64_t nq = neighbors_row_splits.size(0) - 1;
+  check_neighbors(neighbors_index, neighbors_row_splits, inp_features.size(0), nq);
+  const int64_t taps = filters.size(0) * filters.size(1) * filters.size(2);
+  // detached: the GEMMs below run inside an op that autograd already wraps
+  return {filters.detach().contiguous().view({taps * filters.size(3), filters.size(4)}),
+          inp_features.contiguous(),
+          corner_index.contiguous(),
+          corner_weight.contiguous(),
+          neighbors_index,
+          neighbors_row_splits,
+          nq,
+          filters.size(3),
+          filters.size(4),
+          taps,
+          corner_index.size(1)};
+}
+
+int64_t rows_per_block(int64_t row_bytes) {
+  return std::max<int64_t>(1, std::min<int64_t>(64, (int64_t(1) << 19) / std::max<int64_t>(row_bytes, 1)));
+}
+
+// patch rows [r0, r1) of the im2col matrix
+template <typename T>
+void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch) {
+  const int64_t KC = in.taps * in.cin, cin = in.cin, C = in.C;
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
+  const T* cw = in.cw.data_ptr<T>();
+  const T* feat = in.feat.data_ptr<T>();
+  std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
+  for (int64_t r = r0; r < r1; ++r) {
+    T* __restrict__ row = patch + (r - r0) * KC;
+    for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
+      const T* __restrict__ f = feat + nbr[p] * cin;
+      for (int64_t c = 0; c < C; ++c) {
+        const T w = cw[p * C + c];
+        if (w == T(0)) continue;
+        T* __restrict__ dst = row + int64_t(cidx[p * C + c]) * cin;
+        for (int64_t k = 0; k < cin; ++k) dst[k] += w * f[k];
+      }
+    }
+  }
+}
+
+template <typename T>
+void apply_forward(const ApplyInputs& in, at::Tensor& out) {
+  const int64_t KC = in.taps * in.cin;
+  const int64_t B = rows_per_block(KC * sizeof(T));
+  const int64_t nblocks = (in.num_out + B - 1) / B;
+  const auto opts = in.W2d.options();
+  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
+    std::vector<T> patch(B * KC);
+    for (int64_t blk = b; blk < e; ++blk) {
+      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+      build_patch<T>(in, r0, r1, patch.data());
+      auto pv = at::from_blob(patch.data(), {r1 - r0, KC}, opts);
+      auto ov = out.narrow(0, r0, r1 - r0);
+      at::mm_out(ov, pv, in.W2d);
+    }
+  });
+}
+
+template <typename T>
+void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, bool need_f, bool need_cw,
+                    at::Tensor& gW, at::Tensor& gF, at::Tensor& gCW) {
+  const int64_t KC = in.taps * in.cin, cin = in.cin, C = in.C;
+  const int64_t B = rows_per_block(KC * sizeof(T));
+  const int64_t nblocks = (in.num_out + B - 1) / B;
+  const int nthreads = std::max(1, at::get_num_threads());
+  const auto opts = in.W2d.options();
+  // per-thread accumulators: blocks of rows share input points and filter taps
+  at::Tensor gW_t = need_w ? at::zeros({nthreads, KC, in.cout}, opts) : at::Tensor();
+  at::Tensor gF_t = need_f ? at::zeros({nthreads, in.feat.size(0), cin}, opts) : at::Tensor();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
+  const T* cw = in.cw.data_ptr<T>();
+  const T* feat = in.feat.data_ptr<T>();
+  T* gcw = need_cw ? gCW.data_ptr<T>() : nullptr;
+  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
+    const int tid = at::get_thread_num();
+    std::vector<T> buf(B * KC);
+    T* gf = need_f ? gF_t.select(0, tid).data_ptr<T>() : nullptr;
+    for (int64_t blk = b; blk < e; ++blk) {
+      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+      auto bv = at::from_blob(buf.data(), {r1 - r0, KC}, opts);
+      auto gv = gout.narrow(0, r0, r1 - r0);
+      if (need_w) {
+        build_patch<T>(in, r0, r1, buf.data());
+        auto gw = gW_t.select(0, tid);
+        at::addmm_out(gw, gw, bv.t(), gv);
+      }
+      if (!(need_f || need_cw)) continue;
+      at::mm_out(bv, gv, in.W2d.t());  // dPatch
+      for (int64_t r = r0; r < r1; ++r) {
+        const T* __restrict__ drow = buf.data() + (r - r0) * KC;
+        for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
+          const int64_t i = nbr[p];
+          const T* __restrict__ f = feat + i * cin;
+          for (int64_t c = 0; c < C; ++c) {
+            const T* __restrict__ d = drow + int64_t(cidx[p * C + c]) * cin;
+            if (need_cw) {
+              T s = T(0);
+              for (int64_t k = 0; k < cin; ++k) s += d[k] * f[k];
+              gcw[p * C + c] = s;
+            }
+            if (need_f) {
+              const T w = cw[p * C + c];
+              if (w == T(0)) continue;
+              T* __restrict__ g = gf + i * cin;
+              for (int64_t k = 0; k < cin; ++k) g[k] += w * d[k];
+            }
+          }
+        }
+      }
+    }
+  });
+  if (need_w) gW.copy_(gW_t.sum(0).view(gW.sizes()));
+  if (need_f) gF.copy_(gF_t.sum(0));
+}
+
+at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
+                           const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
+                           const at::Tensor& neighbors_row_splits) {
+  const auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index,
+                              neighbors_row_splits);
+  auto out = at::empty({in.num_out, in.cout}, filters.options());
+  if (in.num_out == 0) return out;
+  AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply", [&] { apply_forward<scalar_t>(in, out); });
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
+    const at::Tensor& grad_out, const at::Tensor& filters, const at::Tensor& inp_features,
+    const at::Tensor& corner_index, const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
+    const at::Tensor& neighbors_row_splits, std::array<bool, 3> output_mask) {
+  const auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index,
+                              neighbors_row_splits);
+  TORCH_CHECK(grad_out.dim() == 2 && grad_out.size(0) == in.num_out && grad_out.size(1) == in.cout,
+              "grad_out must be [Nq, Cout]");
+  const auto gout = grad_out.detach().to(filters.scalar_type()).contiguous();
+  auto gW = output_mask[0] ? at::zeros_like(filters) : at::Tensor();
+  auto gF = output_mask[1] ? at::zeros_like(inp_features) : at::Tensor();
+  auto gCW = output_mask[2] ? at::zeros_like(corner_weight) : at::Tensor();
+  if (in.num_out > 0)
+    AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply_backward", [&] {
+      apply_backward<scalar_t>(in, gout, output_mask[0], output_mask[1], output_mask[2], gW, gF, gCW);
+    });
+  return {gW, gF, gCW};
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(lfcc, CPU, m) {
+  m.impl("cconv_apply", &cconv_apply_cpu);
+  m.impl("cconv_apply_backward", &cconv_apply_backward_cpu);
+}
+
+}  // namespace lfcc

@@ -1,0 +1,226 @@
+// CPU kernels of lfcc::cconv_geometry and its backward (semantics in cconv.h).
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <vector>
+
+#include "cconv.h"
+
+namespace lfcc {
+
+GeometryOptions parse_geometry_options(at::IntArrayRef kernel_size, c10::string_view interpolation,
+                                       c10::string_view mapping, bool align_corners,
+                                       c10::string_view window, bool normalize) {
+  TORCH_CHECK(kernel_size.size() == 3, "kernel_size must be (kz, ky, kx), got ", kernel_size.size(),
+              " values");
+  GeometryOptions o{};
+  for (int a = 0; a < 3; ++a) {
+    TORCH_CHECK(kernel_size[2 - a] >= 1, "kernel_size entries must be >= 1");
+    o.K[a] = static_cast<int>(kernel_size[2 - a]);
+  }
+  if (interpolation == "linear") o.interpolation = Interpolation::kLinear;
+  else if (interpolation == "linear_border") o.interpolation = Interpolation::kLinearBorder;
+  else if (interpolation == "nearest") o.interpolation = Interpolation::kNearest;
+  else TORCH_CHECK(false, "interpolation must be linear, linear_border or nearest, got '", interpolation, "'");
+  if (mapping == "ball_to_cube_volume_preserving") o.mapping = Mapping::kBallToCubeVolumePreserving;
+  else if (mapping == "ball_to_cube_radial") o.mapping = Mapping::kBallToCubeRadial;
+  else if (mapping == "identity") o.mapping = Mapping::kIdentity;
+  else TORCH_CHECK(false, "mapping must be ball_to_cube_volume_preserving, ball_to_cube_radial or identity, got '",
+                   mapping, "'");
+  if (window == "poly6") o.window = true;
+  else if (window == "none") o.window = false;
+  else TORCH_CHECK(false, "window must be poly6 or none, got '", window, "'");
+  o.align_corners = align_corners;
+  o.normalize = normalize;
+  return o;
+}
+
+void check_neighbors(const at::Tensor& neighbors_index, const at::Tensor& neighbors_row_splits,
+                     int64_t num_inp, int64_t num_out) {
+  TORCH_CHECK(neighbors_index.scalar_type() == at::kLong && neighbors_index.dim() == 1,
+              "neighbors_index must be a 1-D int64 tensor");
+  TORCH_CHECK(neighbors_row_splits.scalar_type() == at::kLong && neighbors_row_splits.dim() == 1 &&
+                  neighbors_row_splits.size(0) == num_out + 1,
+              "neighbors_row_splits must be a 1-D int64 tensor of length num_out + 1 = ", num_out + 1);
+  TORCH_CHECK(neighbors_index.is_contiguous() && neighbors_row_splits.is_contiguous(),
+              "neighbour tensors must be contiguous");
+  const int64_t* rs = neighbors_row_splits.data_ptr<int64_t>();
+  TORCH_CHECK(rs[0] == 0 && rs[num_out] == neighbors_index.size(0),
+              "neighbors_row_splits must start at 0 and end at len(neighbors_index)");
+  (void)num_inp;
+}
+
+namespace {
+
+struct GeometryInputs {
+  at::Tensor inp, out, ext, nbr, rs;
+  int64_t num_out;
+  bool per_query_extent;
+};
+
+GeometryInputs check_inputs(const at::Tensor& inp_positions, const at::Tensor& out_positions,
+                            const at::Tensor& extents, const at::Tensor& neighbors_index,
+                            const at::Tensor& neighbors_row_splits) {
+  TORCH_CHECK(inp_positions.dim() == 2 && inp_positions.size(1) == 3, "inp_positions must be [N, 3]");
+  TORCH_CHECK(out_positions.dim() == 2 && out_positions.size(1) == 3, "out_positions must be [N, 3]");
+  const auto dt = inp_positions.scalar_type();
+  TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, "positions must be float32 or float64");
+  TORCH_CHECK(out_positions.scalar_type() == dt && extents.scalar_type() == dt,
+              "positions and extents must share one dtype");
+  const int64_t nq = out_positions.size(0);
+  TORCH_CHECK(extents.numel() == 1 || (extents.dim() == 1 && extents.size(0) == nq),
+              "extents must be a scalar or have one value per output point");
+  check_neighbors(neighbors_index, neighbors_row_splits, inp_positions.size(0), nq);
+  return {inp_positions.contiguous(), out_positions.contiguous(), extents.contiguous(), neighbors_index,
+          neighbors_row_splits, nq, extents.numel() != 1};
+}
+
+template <typename T>
+void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
+  const T* xi = in.inp.data_ptr<T>();
+  const T* xq = in.out.data_ptr<T>();
+  const T* ext = in.ext.data_ptr<T>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  int32_t* idx = cidx.data_ptr<int32_t>();
+  T* w = cw.data_ptr<T>();
+  const int C = taps_per_point(o.interpolation);
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    PairGeometry<T> g;
+    for (int64_t q = b; q < e; ++q) {
+      const T extent = ext[in.per_query_extent ? q : 0];
+      T psi = T(0);
+      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+        T d[3];
+        for (int j = 0; j < 3; ++j) d[j] = xi[nbr[p] * 3 + j] - xq[q * 3 + j];
+        pair_geometry(o, d, extent, false, g);
+        for (int c = 0; c < C; ++c) {
+          idx[p * C + c] = g.idx[c];
+          w[p * C + c] = g.a * g.w[c];
+        }
+        psi += g.a;
+      }
+      if (o.normalize && psi != T(0)) {
+        const T inv = T(1) / psi;
+        for (int64_t k = rs[q] * C; k < rs[q + 1] * C; ++k) w[k] *= inv;
+      }
+    }
+  });
+}
+
+template <typename T>
+void geometry_backward(const GeometryOptions& o, const GeometryInputs& in, const at::Tensor& grad_cw,
+                       at::Tensor& g_inp, at::Tensor& g_out, at::Tensor& g_ext) {
+  const T* xi = in.inp.data_ptr<T>();
+  const T* xq = in.out.data_ptr<T>();
+  const T* ext = in.ext.data_ptr<T>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const T* G = grad_cw.data_ptr<T>();
+  const int C = taps_per_point(o.interpolation);
+  const int64_t P = in.nbr.size(0);
+  std::vector<T> g_pair(P * 3);  // dL/dd per pair, scattered serially below (deterministic)
+  T* go = g_out.data_ptr<T>();
+  std::vector<T> g_ext_q(in.num_out, T(0));
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    PairGeometry<T> g;
+    for (int64_t q = b; q < e; ++q) {
+      const T extent = ext[in.per_query_extent ? q : 0];
+      // psi and dL/dpsi need a first pass over the row
+      T psi = T(1), dpsi = T(0);
+      if (o.normalize) {
+        T s = T(0), gh = T(0);
+        for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+          T d[3];
+          for (int j = 0; j < 3; ++j) d[j] = xi[nbr[p] * 3 + j] - xq[q * 3 + j];
+          pair_geometry(o, d, extent, false, g);
+          s += g.a;
+          for (int c = 0; c < C; ++c) gh += G[p * C + c] * g.a * g.w[c];
+        }
+        if (s != T(0)) {
+          psi = s;
+          dpsi = -gh / (s * s);
+        }
+      }
+      T gq[3] = {T(0), T(0), T(0)}, ge = T(0);
+      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+        T d[3];
+        for (int j = 0; j < 3; ++j) d[j] = xi[nbr[p] * 3 + j] - xq[q * 3 + j];
+        pair_geometry(o, d, extent, true, g);
+        // dL/da (a enters each tap and psi) and dL/dw_c
+        T dLda = o.window ? dpsi : T(0);
+        T gd[3] = {T(0), T(0), T(0)};
+        for (int c = 0; c < C; ++c) {
+          const T Gc = G[p * C + c] / psi;
+          dLda += Gc * g.w[c];
+          for (int j = 0; j < 3; ++j) gd[j] += Gc * g.a * g.dw[c * 3 + j];
+        }
+        for (int j = 0; j < 3; ++j) {
+          gd[j] += dLda * g.da[j];
+          g_pair[p * 3 + j] = gd[j];
+          gq[j] -= gd[j];
+          ge -= gd[j] * d[j];
+        }
+      }
+      for (int j = 0; j < 3; ++j) go[q * 3 + j] = gq[j];
+      g_ext_q[q] = ge / extent;  // coef depends on d only through d / extent
+    }
+  });
+  T* gi = g_inp.data_ptr<T>();
+  for (int64_t p = 0; p < P; ++p)
+    for (int j = 0; j < 3; ++j) gi[nbr[p] * 3 + j] += g_pair[p * 3 + j];
+  T* gx = g_ext.data_ptr<T>();
+  if (in.per_query_extent) {
+    for (int64_t q = 0; q < in.num_out; ++q) gx[q] = g_ext_q[q];
+  } else {
+    T s = T(0);
+    for (int64_t q = 0; q < in.num_out; ++q) s += g_ext_q[q];
+    gx[0] = s;
+  }
+}
+
+std::tuple<at::Tensor, at::Tensor> cconv_geometry_cpu(const at::Tensor& inp_positions, const at::Tensor& out_positions,
+                                                      const at::Tensor& extents, const at::Tensor& neighbors_index,
+                                                      const at::Tensor& neighbors_row_splits,
+                                                      at::IntArrayRef kernel_size, c10::string_view interpolation,
+                                                      c10::string_view mapping, bool align_corners,
+                                                      c10::string_view window, bool normalize) {
+  const auto o = parse_geometry_options(kernel_size, interpolation, mapping, align_corners, window, normalize);
+  const auto in = check_inputs(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits);
+  const int C = taps_per_point(o.interpolation);
+  const int64_t P = neighbors_index.size(0);
+  auto cidx = at::empty({P, C}, inp_positions.options().dtype(at::kInt));
+  auto cw = at::empty({P, C}, inp_positions.options());
+  AT_DISPATCH_FLOATING_TYPES(inp_positions.scalar_type(), "cconv_geometry",
+                             [&] { geometry_forward<scalar_t>(o, in, cidx, cw); });
+  return {cw, cidx};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_geometry_backward_cpu(
+    const at::Tensor& grad_corner_weight, const at::Tensor& inp_positions, const at::Tensor& out_positions,
+    const at::Tensor& extents, const at::Tensor& neighbors_index, const at::Tensor& neighbors_row_splits,
+    at::IntArrayRef kernel_size, c10::string_view interpolation, c10::string_view mapping, bool align_corners,
+    c10::string_view window, bool normalize) {
+  const auto o = parse_geometry_options(kernel_size, interpolation, mapping, align_corners, window, normalize);
+  const auto in = check_inputs(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits);
+  const int C = taps_per_point(o.interpolation);
+  TORCH_CHECK(grad_corner_weight.dim() == 2 && grad_corner_weight.size(0) == neighbors_index.size(0) &&
+                  grad_corner_weight.size(1) == C,
+              "grad_corner_weight must be [P, ", C, "]");
+  const auto G = grad_corner_weight.to(inp_positions.scalar_type()).contiguous();
+  auto g_inp = at::zeros_like(in.inp);
+  auto g_out = at::zeros_like(in.out);
+  auto g_ext = at::zeros_like(in.ext);
+  AT_DISPATCH_FLOATING_TYPES(inp_positions.scalar_type(), "cconv_geometry_backward",
+                             [&] { geometry_backward<scalar_t>(o, in, G, g_inp, g_out, g_ext); });
+  return {g_inp, g_out, g_ext.view(extents.sizes())};
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(lfcc, CPU, m) {
+  m.impl("cconv_geometry", &cconv_geometry_cpu);
+  m.impl("cconv_geometry_backward", &cconv_geometry_backward_cpu);
+}
+
+}  // namespace lfcc

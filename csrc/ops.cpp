@@ -1,0 +1,49 @@
+// Schemas of the namespace `lfcc`. Semantics, shapes and dtypes: radius_search/radius_search.h
+// and cconv/cconv.h. Kernels are registered per backend in the *_cpu.cpp files (later
+// *_cuda.cu beside them); autograd and fake kernels are registered from Python
+// (pipeline/ops/registration.py).
+#include <Python.h>
+#include <torch/library.h>
+
+#include <string>
+
+#ifndef LFCC_BUILD_INFO
+#define LFCC_BUILD_INFO "unknown build"
+#endif
+
+// An importable module `pipeline._C` whose import registers the ops below.
+extern "C" PyObject* PyInit__C(void) {
+  static struct PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_C", nullptr, -1, nullptr};
+  return PyModule_Create(&module_def);
+}
+
+namespace lfcc {
+
+std::string build_info() {
+  std::string info = LFCC_BUILD_INFO ", compiler gcc " __VERSION__;
+#ifdef _OPENMP
+  info += ", OpenMP " + std::to_string(_OPENMP);
+#endif
+  info += ", backends CPU";
+  return info;
+}
+
+TORCH_LIBRARY(lfcc, m) {
+  m.def("radius_search(Tensor points, Tensor queries, float radius, bool ignore_query_point) -> "
+        "(Tensor row_splits, Tensor indices, Tensor sqdist)");
+  m.def("cconv_geometry(Tensor inp_positions, Tensor out_positions, Tensor extents, Tensor neighbors_index, "
+        "Tensor neighbors_row_splits, int[] kernel_size, str interpolation, str mapping, bool align_corners, "
+        "str window, bool normalize) -> (Tensor corner_weight, Tensor corner_index)");
+  m.def("cconv_geometry_backward(Tensor grad_corner_weight, Tensor inp_positions, Tensor out_positions, "
+        "Tensor extents, Tensor neighbors_index, Tensor neighbors_row_splits, int[] kernel_size, "
+        "str interpolation, str mapping, bool align_corners, str window, bool normalize) -> "
+        "(Tensor grad_inp_positions, Tensor grad_out_positions, Tensor grad_extents)");
+  m.def("cconv_apply(Tensor filters, Tensor inp_features, Tensor corner_index, Tensor corner_weight, "
+        "Tensor neighbors_index, Tensor neighbors_row_splits) -> Tensor");
+  m.def("cconv_apply_backward(Tensor grad_out, Tensor filters, Tensor inp_features, Tensor corner_index, "
+        "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask) -> "
+        "(Tensor grad_filters, Tensor grad_inp_features, Tensor grad_corner_weight)");
+  m.def("build_info() -> str", &build_info);
+}
+
+}  // namespace lfcc

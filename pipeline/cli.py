@@ -1,0 +1,146 @@
+"""`lfcc <stage> [hydra overrides]`: dispatch to one Hydra app per stage; no stage logic here."""
+from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+
+EXIT_CONFIG = 2
+EXIT_NOT_BUILT = 3
+
+
+@dataclass(frozen=True)
+class Stage:
+    config: str  # primary config in conf/
+    target: str | None  # "module:function" taking the composed DictConfig; None: not built yet
+    help: str
+    issue: int = 0  # where a stage not built yet is tracked
+
+
+STAGES: dict[str, Stage] = {
+    "data": Stage("data", None, "stages 1-3 as one tracked pipeline: scenes -> ground truth -> zarr store "
+                  "(`lfcc data verify` checks a store)", 4),
+    "scenes": Stage("data", None, "stage 1: sample scene specs (JSON) over the 10 containers", 4),
+    "groundtruth": Stage("data", None, "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene", 4),
+    "shard": Stage("data", None, "stage 3: write finished scenes into the versioned zarr store", 4),
+    "train": Stage("train", None, "stage 4: train the network (or an ablation / baseline) on the store", 5),
+    "eval": Stage("eval", None, "stage 5: Table 1/2 metrics, rollouts and timing for a trained model", 6),
+    "report": Stage("report", None, "tables (Markdown, LaTeX) and the accuracy-cost plot from tracked runs", 6),
+    "rollout": Stage("rollout", None, "roll the learned simulator out on a scene and export it", 7),
+    "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 7),
+    "bench": Stage("bench", "pipeline.bench.ops:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
+    "demo": Stage("demo", None, "the whole pipeline on the small demo preset (what `make demo` runs)", 2),
+}
+SUBCOMMANDS = {("data", "verify"): Stage("data", None, "check a store", 4)}
+
+
+def _usage() -> str:
+    width = max(map(len, STAGES))
+    lines = ["usage: lfcc <stage> [hydra overrides]   (lfcc <stage> --help, lfcc <stage> --cfg job)",
+             "       lfcc --version", "", "stages:"]
+    lines += [f"  {name:<{width}}  {s.help}" for name, s in STAGES.items()]
+    lines += ["", "Examples: make data | lfcc train +experiment=ablation_no_window | lfcc eval",
+              "Multirun: lfcc data -m dataset.seed=0,1 hydra/launcher=joblib (or submitit_slurm on a cluster)"]
+    return "\n".join(lines)
+
+
+def _print_versions() -> None:
+    from pipeline.versions import versions
+
+    for k, v in versions().items():
+        print(f"{k}: {v}")
+
+
+def _hydra_flags(args: list[str]) -> bool:
+    """Whether Hydra itself handles these args (help, config printing, multirun) before any work."""
+    return any(a.startswith("-") for a in args)
+
+
+def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
+    """Compose and validate the config before any work; exit 2 naming the key if it is wrong."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pipeline import config
+    from pipeline.paths import CONF_DIR
+
+    plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name=name):
+            cfg = compose(config_name=stage.config, overrides=plain)
+        config.validate(cfg)
+    except (HydraException, OmegaConfBaseException, config.ConfigError, ValueError) as err:
+        msg = str(err).strip()
+        cause = err.__cause__
+        while cause is not None:  # Hydra wraps the OmegaConf error that names the key and type
+            msg += f"\n  {str(cause).strip()}"
+            cause = cause.__cause__
+        print(f"lfcc {name}: config error: {msg}\n(see `lfcc {name} --cfg job` for the composed config, "
+              f"`lfcc {name} --help` for the groups)", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG) from None
+
+
+def _run_task(name: str, stage: Stage, cfg):
+    from pipeline import config
+
+    try:
+        config.validate(cfg)
+    except (config.ConfigError, ValueError) as err:
+        print(f"lfcc {name}: config error: {err}", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG) from None
+    if stage.target is None:
+        print(f"lfcc {name}: this stage is not built yet (tracked in issue #{stage.issue})", file=sys.stderr)
+        raise SystemExit(EXIT_NOT_BUILT)
+    module, func = stage.target.split(":")
+    return getattr(importlib.import_module(module), func)(cfg)
+
+
+def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
+    import hydra
+
+    from pipeline import config
+    from pipeline.paths import CONF_DIR
+
+    config.register()
+    if not _hydra_flags(args):
+        _precheck(name, stage, args)
+
+    @hydra.main(config_path=str(CONF_DIR), config_name=stage.config, version_base="1.3")
+    def app(cfg):
+        return _run_task(name, stage, cfg)
+
+    sys.argv = [f"lfcc-{name}", f"hydra.job.name={name}", *args]
+    app()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0 if argv else EXIT_CONFIG
+    if argv[0] == "--version":
+        _print_versions()
+        return 0
+    name, args = argv[0], argv[1:]
+    stage = STAGES.get(name)
+    if stage is None:
+        print(f"lfcc: unknown stage {name!r}.\n\n{_usage()}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args and (name, args[0]) in SUBCOMMANDS:
+        stage = SUBCOMMANDS[(name, args[0])]
+        name, args = f"{name} {args[0]}", args[1:]
+    if stage.target is None and not _hydra_flags(args):
+        from pipeline import config
+
+        config.register()
+        _precheck(name, stage, args)
+        print(f"lfcc {name}: this stage is not built yet (tracked in issue #{stage.issue}); its config composes "
+              f"but nothing was run.", file=sys.stderr)
+        return EXIT_NOT_BUILT
+    _run_hydra(name.replace(" ", "-"), stage, args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

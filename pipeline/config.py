@@ -1,0 +1,375 @@
+"""Structured configs (dataclasses) of every stage, registered with Hydra's ConfigStore.
+
+Each stage's primary config in conf/ starts from `schema/<stage>`, so an unknown key
+or a wrong type fails at composition, and `validate` (OmegaConf.to_object, which runs
+each dataclass's __post_init__) rejects out-of-range values, naming the key and what
+is allowed. Both happen before any work, with exit code 2 (see cli.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+CONTAINERS = ("box", "box_tall", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
+              "ramp_step", "cylinder")
+SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
+BOUNDARY_METHODS = ("akinci_2012", "koschier_2017", "bender_2019", "nogina_sellan_2026")
+VISCOSITY_METHODS = ("standard", "bender_koschier_2017", "peer_2015", "peer_2016", "takahashi_2015", "weiler_2018")
+SURFACE_TENSION_METHODS = ("becker_2007", "akinci_2013", "he_2014", "jeske_2023", "zorilla_2020")
+VORTICITY_METHODS = ("micropolar_bender_2017", "vorticity_confinement", "liu_2021")
+DRAG_METHODS = ("macklin_2014", "gissler_2017")
+
+
+class ConfigError(ValueError):
+    """A config value out of its allowed range; the message names the key."""
+
+
+def _choice(key: str, value: Any, allowed) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{key}={value!r} is not allowed; choose one of: {', '.join(map(str, allowed))}")
+
+
+def _positive(key: str, value: float, strict: bool = True) -> None:
+    if value < 0 or (strict and value == 0):
+        raise ConfigError(f"{key}={value!r} must be {'> 0' if strict else '>= 0'}")
+
+
+def _range(key: str, pair: list, low: float | None = None) -> None:
+    if len(pair) != 2 or pair[0] > pair[1] or (low is not None and pair[0] < low):
+        bound = f" with low >= {low}" if low is not None else ""
+        raise ConfigError(f"{key}={list(pair)!r} must be [low, high] with low <= high{bound}")
+
+
+@dataclass
+class PathsConfig:
+    root: str = "${oc.env:LFCC_ROOT,./lfcc-out}"
+    scenes: str = "${.root}/scenes"
+    dataset: str = "${.root}/dataset"
+    checkpoints: str = "${.root}/checkpoints"
+    eval: str = "${.root}/eval"
+    reports: str = "${.root}/reports"
+    mlruns: str = "${.root}/mlruns"
+    runs: str = "${.root}/runs"
+
+
+@dataclass
+class TrackingConfig:
+    enabled: bool = True
+    # None: $MLFLOW_TRACKING_URI if set, else sqlite:///<paths.root>/mlflow.db
+    uri: Optional[str] = None
+    experiment: str = "lfcc"
+    run_name: Optional[str] = None
+    metric_batch: int = 200
+
+    def __post_init__(self) -> None:
+        _positive("tracking.metric_batch", self.metric_batch)
+
+
+@dataclass
+class ViscosityConfig:
+    method: str = "weiler_2018"
+    coefficient: list[float] = field(default_factory=lambda: [0.01, 0.01])  # sampled uniformly
+    boundary_coefficient: float = 0.0
+
+    def __post_init__(self) -> None:
+        _choice("scene.effects.viscosity.method", self.method, VISCOSITY_METHODS)
+        _range("scene.effects.viscosity.coefficient", self.coefficient, low=0.0)
+
+
+@dataclass
+class SurfaceTensionConfig:
+    method: str = "akinci_2013"
+    coefficient: float = 0.05
+
+    def __post_init__(self) -> None:
+        _choice("scene.effects.surface_tension.method", self.method, SURFACE_TENSION_METHODS)
+        _positive("scene.effects.surface_tension.coefficient", self.coefficient, strict=False)
+
+
+@dataclass
+class VorticityConfig:
+    method: str = "vorticity_confinement"
+    coefficient: float = 0.01
+
+    def __post_init__(self) -> None:
+        _choice("scene.effects.vorticity.method", self.method, VORTICITY_METHODS)
+        _positive("scene.effects.vorticity.coefficient", self.coefficient, strict=False)
+
+
+@dataclass
+class DragConfig:
+    method: str = "macklin_2014"
+    coefficient: float = 0.01
+
+    def __post_init__(self) -> None:
+        _choice("scene.effects.drag.method", self.method, DRAG_METHODS)
+        _positive("scene.effects.drag.coefficient", self.coefficient, strict=False)
+
+
+@dataclass
+class EffectsConfig:
+    """Absent (null) means off: the solver gets method 0 for it."""
+
+    viscosity: Optional[ViscosityConfig] = field(default_factory=ViscosityConfig)
+    surface_tension: Optional[SurfaceTensionConfig] = None
+    vorticity: Optional[VorticityConfig] = None
+    drag: Optional[DragConfig] = None
+
+
+@dataclass
+class SceneConfig:
+    """The distribution scenes are sampled from."""
+
+    containers: list[str] = field(default_factory=lambda: list(CONTAINERS))
+    shapes: list[str] = field(default_factory=lambda: list(SHAPES))
+    obj_files: list[str] = field(default_factory=list)
+    bodies: list[int] = field(default_factory=lambda: [1, 3])
+    scale: list[float] = field(default_factory=lambda: [0.5, 1.5])
+    velocity_xz: float = 2.0
+    velocity_y: float = 0.5
+    particle_radius: float = 0.025
+    density: float = 1000.0
+    max_particles: int = 60000
+    effects: EffectsConfig = field(default_factory=EffectsConfig)
+
+    def __post_init__(self) -> None:
+        for c in self.containers:
+            _choice("scene.containers", c, CONTAINERS)
+        for s in self.shapes:
+            _choice("scene.shapes", s, SHAPES)
+        if not self.containers:
+            raise ConfigError("scene.containers must name at least one container")
+        if not (self.shapes or self.obj_files):
+            raise ConfigError("scene.shapes and scene.obj_files are both empty: give at least one fluid shape")
+        _range("scene.bodies", self.bodies, low=1)
+        _range("scene.scale", self.scale, low=1e-3)
+        _positive("scene.velocity_xz", self.velocity_xz, strict=False)
+        _positive("scene.velocity_y", self.velocity_y, strict=False)
+        _positive("scene.particle_radius", self.particle_radius)
+        _positive("scene.density", self.density)
+        _positive("scene.max_particles", self.max_particles)
+
+
+@dataclass
+class SolverConfig:
+    """DFSPH settings; see conf/solver/*.yaml for the presets."""
+
+    time_step: str = "cfl"  # cfl | fixed
+    dt: float = 0.001  # fixed step, or the first step under CFL
+    cfl_max_dt: float = 0.005
+    cfl_factor: float = 0.5
+    max_error: float = 0.05  # percent
+    max_error_v: float = 0.1  # percent
+    max_iterations: int = 100
+    max_iterations_v: int = 100
+    boundary: str = "nogina_sellan_2026"
+    threads: int = 1  # bit-reproducible only with 1
+    timeout_s: float = 1800.0
+
+    def __post_init__(self) -> None:
+        _choice("solver.time_step", self.time_step, ("cfl", "fixed"))
+        _choice("solver.boundary", self.boundary, BOUNDARY_METHODS)
+        for key in ("dt", "cfl_max_dt", "cfl_factor", "max_error", "max_error_v", "timeout_s"):
+            _positive(f"solver.{key}", getattr(self, key))
+        _positive("solver.max_iterations", self.max_iterations)
+        _positive("solver.max_iterations_v", self.max_iterations_v)
+        _positive("solver.threads", self.threads)
+
+
+@dataclass
+class DatasetConfig:
+    name: str = "default"
+    version: int = 1
+    seed: int = 0
+    num_train: int = 20
+    num_valid: int = 2
+    num_test: int = 4
+    duration: float = 4.0  # simulated seconds per scene
+    fps: int = 50
+    store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
+    frames_per_chunk: int = 16
+    # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
+    viscosity_sweep: list[float] = field(default_factory=list)
+    workers: int = 1  # scenes simulated at once, each in its own process
+
+    def __post_init__(self) -> None:
+        for key in ("num_train", "num_valid", "num_test"):
+            _positive(f"dataset.{key}", getattr(self, key), strict=False)
+        if self.num_train + self.num_valid + self.num_test + len(self.viscosity_sweep) == 0:
+            raise ConfigError("dataset has no scenes: set num_train, num_valid or num_test > 0")
+        _positive("dataset.duration", self.duration)
+        _positive("dataset.fps", self.fps)
+        _positive("dataset.frames_per_chunk", self.frames_per_chunk)
+        _positive("dataset.workers", self.workers)
+
+
+@dataclass
+class ModelConfig:
+    name: str = "cconv"  # cconv | pcnn
+    kernel_size: list[int] = field(default_factory=lambda: [4, 4, 4])
+    channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])
+    particle_radius: float = 0.025
+    radius_scale: float = 1.5  # filter extent = radius_scale * 6 * particle_radius
+    interpolation: str = "linear"
+    mapping: str = "ball_to_cube_volume_preserving"
+    align_corners: bool = True
+    window: str = "poly6"
+    normalize: bool = False
+    use_viscosity: bool = False
+    pcnn_hidden: int = 32
+
+    def __post_init__(self) -> None:
+        from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
+
+        _choice("model.name", self.name, ("cconv", "pcnn"))
+        _choice("model.interpolation", self.interpolation, INTERPOLATIONS)
+        _choice("model.mapping", self.mapping, MAPPINGS)
+        _choice("model.window", self.window, WINDOWS)
+        if len(self.kernel_size) != 3 or min(self.kernel_size) < 1:
+            raise ConfigError(f"model.kernel_size={self.kernel_size} must be three ints >= 1")
+        if len(self.channels) != 4 or min(self.channels) < 1 or self.channels[-1] != 3:
+            raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
+        _positive("model.particle_radius", self.particle_radius)
+        _positive("model.radius_scale", self.radius_scale)
+
+
+@dataclass
+class TrainConfig:
+    iterations: int = 50000
+    batch_size: int = 16
+    lr: float = 1e-3
+    adam_eps: float = 1e-6
+    lr_schedule: str = "reference"  # reference (ends 3.125e-5) | paper (one more halving, 1.56e-5)
+    loss_gamma: float = 0.5
+    neighbor_scale: float = 40.0
+    naive_loss: bool = False
+    position_gradients: bool = True
+    checkpoint_every: int = 1000
+    validate_every: int = 1000
+    shuffle_buffer: int = 512
+    num_workers: int = 0
+    seed: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        _choice("train.lr_schedule", self.lr_schedule, ("reference", "paper"))
+        for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
+                    "checkpoint_every", "validate_every", "shuffle_buffer"):
+            _positive(f"train.{key}", getattr(self, key))
+        _positive("train.num_workers", self.num_workers, strict=False)
+
+
+@dataclass
+class EvalConfig:
+    checkpoint: Optional[str] = None  # a checkpoint path or runs:/<mlflow run id>
+    split: str = "test"
+    init_stride: int = 5
+    horizons: list[int] = field(default_factory=lambda: [1, 5, 10, 20, 50, 100])
+    sequence_end_frames: int = 10
+    timing_repeats: int = 5
+    max_scenes: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        _choice("eval.split", self.split, ("train", "valid", "test"))
+        _positive("eval.init_stride", self.init_stride)
+        _positive("eval.timing_repeats", self.timing_repeats)
+
+
+@dataclass
+class BenchConfig:
+    target: str = "ops"  # ops | groundtruth | train
+    sizes: list[int] = field(default_factory=lambda: [2000, 8000, 20000])
+    repeats: int = 5
+    warmup: int = 1
+    with_open3d: bool = True
+    with_reference: bool = True
+    output: str = "${paths.reports}/bench"
+
+    def __post_init__(self) -> None:
+        _choice("bench.target", self.target, ("ops", "groundtruth", "train"))
+        _positive("bench.repeats", self.repeats)
+        if not self.sizes or min(self.sizes) < 1:
+            raise ConfigError("bench.sizes must list positive particle counts")
+
+
+@dataclass
+class _Common:
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    stage: str = "?"
+
+
+@dataclass
+class DataStageConfig(_Common):
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+
+
+@dataclass
+class TrainStageConfig(_Common):
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass
+class EvalStageConfig(TrainStageConfig):
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+@dataclass
+class ReportStageConfig(_Common):
+    sweep: Optional[str] = None
+
+
+@dataclass
+class BenchStageConfig(DataStageConfig):
+    model: ModelConfig = field(default_factory=ModelConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+
+
+@dataclass
+class DemoStageConfig(EvalStageConfig):
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+
+
+SCHEMAS = {
+    "data": DataStageConfig,
+    "train": TrainStageConfig,
+    "eval": EvalStageConfig,
+    "report": ReportStageConfig,
+    "rollout": EvalStageConfig,
+    "estimate": EvalStageConfig,
+    "bench": BenchStageConfig,
+    "demo": DemoStageConfig,
+}
+
+
+def register() -> None:
+    cs = ConfigStore.instance()
+    for name, schema in SCHEMAS.items():
+        cs.store(name=f"schema_{name}", node=schema)
+
+
+def _reject_unknown_keys(node: DictConfig, path: str = "") -> None:
+    """`+key=value` can add keys a schema lacks; reject them as a misspelling would be."""
+    schema = OmegaConf.get_type(node)
+    fields = getattr(schema, "__dataclass_fields__", None)
+    for key in node.keys():
+        full = f"{path}{key}"
+        if fields is not None and key not in fields and key != "hydra":
+            raise ConfigError(f"unknown key {full!r}; {schema.__name__} accepts: {', '.join(fields)}")
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and not child._is_none():
+            _reject_unknown_keys(child, f"{full}.")
+
+
+def validate(cfg: DictConfig):
+    """The config as dataclass objects; raises ConfigError for unknown keys and out-of-range values."""
+    _reject_unknown_keys(cfg)
+    return OmegaConf.to_object(cfg)

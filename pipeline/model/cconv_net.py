@@ -1,0 +1,97 @@
+"""The paper's network (NOTES §1), built on our ContinuousConv.
+
+One neighbour search and one geometry per point-set pair per step: the four fluid
+convolutions share the fluid->fluid geometry, the boundary convolution has its own.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from pipeline.ops import ContinuousConv, ConvOptions, Geometry, cconv_geometry, radius_search
+
+
+@dataclass(frozen=True)
+class NetworkShape:
+    kernel_size: tuple[int, int, int] = (4, 4, 4)
+    channels: tuple[int, int, int, int] = (32, 64, 64, 3)
+    particle_radius: float = 0.025
+    radius_scale: float = 1.5
+    interpolation: str = "linear"
+    mapping: str = "ball_to_cube_volume_preserving"
+    align_corners: bool = True
+    window: str = "poly6"
+    normalize: bool = False
+    use_viscosity: bool = False
+
+    @property
+    def extent(self) -> float:
+        """Filter ball diameter: 1.5 * 6 * r = 0.225 m for the paper's network."""
+        return self.radius_scale * 6 * self.particle_radius
+
+    @property
+    def options(self) -> ConvOptions:
+        return ConvOptions(self.kernel_size, self.interpolation, self.mapping, self.align_corners, self.window,
+                           self.normalize)
+
+
+@dataclass
+class StepGeometry:
+    fluid: Geometry  # fluid -> fluid, query particle excluded
+    boundary: Geometry  # boundary -> fluid
+
+
+def xavier_linear(cin: int, cout: int) -> nn.Linear:
+    layer = nn.Linear(cin, cout)
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class CConvNet(nn.Module):
+    """Δx = net(x*, v*) for the fluid particles given the static boundary particles."""
+
+    def __init__(self, shape: NetworkShape = NetworkShape(), conv_factory=None, backend: str = "auto"):
+        super().__init__()
+        self.shape, self.backend = shape, backend
+        c0, c1, c2, c3 = shape.channels
+        fluid_in = 5 if shape.use_viscosity else 4
+        conv = conv_factory or (lambda cin, cout: ContinuousConv(
+            cin, cout, shape.kernel_size, shape.extent, shape.interpolation, shape.mapping, shape.align_corners,
+            shape.window, shape.normalize, backend=backend))
+        self.conv0_obstacle = conv(3, c0)
+        self.conv0_fluid = conv(fluid_in, c0)
+        self.dense0_fluid = xavier_linear(fluid_in, c0)
+        self.conv1, self.dense1 = conv(3 * c0, c1), xavier_linear(3 * c0, c1)
+        self.conv2, self.dense2 = conv(c1, c2), xavier_linear(c1, c2)
+        self.conv3, self.dense3 = conv(c2, c3), xavier_linear(c2, c3)
+
+    def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
+        radius, opts = 0.5 * self.shape.extent, self.shape.options
+        nb_fluid = radius_search(pos, pos, radius, ignore_query_point=True, backend=self.backend)
+        nb_box = radius_search(box, pos, radius, ignore_query_point=True, backend=self.backend)
+        return StepGeometry(cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend),
+                            cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
+
+    def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None):
+        g = geometry or self.geometry(pos, box)
+        feats = [torch.ones_like(pos[:, :1]), vel]
+        if self.shape.use_viscosity:
+            if viscosity is None:
+                raise ValueError("this network takes viscosity as an input feature: pass viscosity=")
+            feats.append(torch.as_tensor(viscosity, dtype=pos.dtype, device=pos.device).expand(pos.shape[0], 1))
+        f = torch.cat(feats, dim=1)
+        h0 = torch.cat([self.conv0_obstacle(box_normals, box, pos, geometry=g.boundary),
+                        self.conv0_fluid(f, pos, pos, geometry=g.fluid),
+                        self.dense0_fluid(f)], dim=1)
+        a0 = torch.relu(h0)
+        h1 = self.conv1(a0, pos, pos, geometry=g.fluid) + self.dense1(a0)
+        a1 = torch.relu(h1)
+        h2 = self.conv2(a1, pos, pos, geometry=g.fluid) + self.dense2(a1)
+        if h2.shape == h1.shape:
+            h2 = h2 + h1
+        a2 = torch.relu(h2)
+        h3 = self.conv3(a2, pos, pos, geometry=g.fluid) + self.dense3(a2)
+        return h3 / 128

@@ -1,0 +1,185 @@
+"""Public face of the continuous convolution and neighbour search.
+
+CPU tensors run the compiled kernels (torch.ops.lfcc.*); tensors on any other device
+run the vectorised pure-PyTorch implementation (torch_impl) until kernels for that
+device exist, with a one-time warning. `backend="torch"` forces the latter.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+from torch import nn
+
+from pipeline.ops import _ext, torch_impl
+from pipeline.ops.options import ConvOptions, Geometry, Neighbors
+
+_warned_devices: set[str] = set()
+
+
+def _use_compiled(t: torch.Tensor, backend: str) -> bool:
+    if backend not in ("auto", "compiled", "torch"):
+        raise ValueError(f"backend must be auto, compiled or torch; got {backend!r}")
+    if backend == "torch":
+        return False
+    if t.device.type == "cpu":
+        _ext.load()
+        return True
+    if backend == "compiled":
+        raise ValueError(f"the compiled lfcc ops have no {t.device.type} kernels yet; use backend='auto' or 'torch'")
+    if t.device.type not in _warned_devices:
+        _warned_devices.add(t.device.type)
+        warnings.warn(f"lfcc: no compiled {t.device.type} kernels yet; using the vectorised PyTorch "
+                      "implementation (correct, slower)", stacklevel=3)
+    return False
+
+
+def _check_positions(name: str, x: torch.Tensor) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.dim() != 2 or x.shape[1] != 3:
+        raise ValueError(f"{name} must have shape [N, 3], got {list(x.shape)}")
+    if x.dtype not in (torch.float32, torch.float64):
+        raise TypeError(f"{name} must be float32 or float64, got {x.dtype}")
+
+
+def _check_finite(**tensors: torch.Tensor) -> None:
+    for name, x in tensors.items():
+        if not bool(torch.isfinite(x).all()):
+            bad = int((~torch.isfinite(x)).any(dim=1).sum())
+            raise ValueError(f"{name} has {bad} point(s) with non-finite coordinates (NaN or inf)")
+
+
+def _check_same(kind: str, **tensors: torch.Tensor) -> None:
+    values = {k: getattr(v, kind) for k, v in tensors.items()}
+    if len(set(values.values())) > 1:
+        listing = ", ".join(f"{k}: {v}" for k, v in values.items())
+        raise ValueError(f"tensors must share one {kind}; got {listing}")
+
+
+def radius_search(points: torch.Tensor, queries: torch.Tensor, radius: float,
+                  ignore_query_point: bool = False, backend: str = "auto") -> Neighbors:
+    """For each query, the points within `radius` (inclusive): CSR row_splits, index, squared distance."""
+    _check_positions("points", points)
+    _check_positions("queries", queries)
+    _check_same("dtype", points=points, queries=queries)
+    _check_same("device", points=points, queries=queries)
+    _check_finite(points=points, queries=queries)
+    radius = float(radius)
+    if not math.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius must be a positive finite number, got {radius}")
+    if _use_compiled(points, backend):
+        return Neighbors(*torch.ops.lfcc.radius_search(points.detach(), queries.detach(), radius, ignore_query_point))
+    return torch_impl.radius_search(points.detach(), queries.detach(), radius, ignore_query_point)
+
+
+def _extents_tensor(extents, out_positions: torch.Tensor) -> torch.Tensor:
+    e = torch.as_tensor(extents, dtype=out_positions.dtype, device=out_positions.device)
+    if e.numel() != 1 and tuple(e.shape) != (out_positions.shape[0],):
+        raise ValueError(f"extents must be a scalar or one value per output point ({out_positions.shape[0]}), "
+                         f"got shape {list(e.shape)}")
+    if not bool(torch.isfinite(e).all()) or bool((e <= 0).any()):
+        raise ValueError("extents must be positive and finite")
+    return e.reshape(()) if e.numel() == 1 else e
+
+
+def restrict_to_radii(neighbors: Neighbors, radii: torch.Tensor) -> Neighbors:
+    """Keep only pairs within each query's own radius (for per-query extents)."""
+    counts = neighbors.counts
+    row = torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
+    keep = neighbors.sqdist <= radii.to(neighbors.sqdist.dtype)[row] ** 2
+    new_counts = torch.zeros_like(counts).index_add_(0, row[keep], torch.ones_like(row[keep]))
+    row_splits = torch.cat([counts.new_zeros(1), torch.cumsum(new_counts, 0)])
+    return Neighbors(row_splits, neighbors.index[keep], neighbors.sqdist[keep])
+
+
+def _check_neighbors(neighbors: Neighbors, num_inp: int, num_out: int) -> None:
+    rs, idx = neighbors.row_splits, neighbors.index
+    if rs.dtype != torch.int64 or idx.dtype != torch.int64:
+        raise TypeError("neighbour row_splits and index must be int64 (as radius_search returns them)")
+    if rs.shape != (num_out + 1,):
+        raise ValueError(f"neighbour row_splits must have num_out + 1 = {num_out + 1} entries, got {list(rs.shape)}")
+    if int(rs[0]) != 0 or int(rs[-1]) != idx.shape[0] or bool((rs[1:] < rs[:-1]).any()):
+        raise ValueError("neighbour row_splits must rise from 0 to len(index)")
+    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= num_inp):
+        raise ValueError(f"neighbour index out of range for {num_inp} input points")
+
+
+def cconv_geometry(inp_positions: torch.Tensor, out_positions: torch.Tensor, extents,
+                   neighbors: Neighbors, options: ConvOptions = ConvOptions(), backend: str = "auto") -> Geometry:
+    """Filter taps and weights of every neighbour pair; share the result between layers on the same points."""
+    _check_positions("inp_positions", inp_positions)
+    _check_positions("out_positions", out_positions)
+    _check_same("dtype", inp_positions=inp_positions, out_positions=out_positions)
+    _check_same("device", inp_positions=inp_positions, out_positions=out_positions)
+    _check_finite(inp_positions=inp_positions, out_positions=out_positions)
+    _check_neighbors(neighbors, inp_positions.shape[0], out_positions.shape[0])
+    e = _extents_tensor(extents, out_positions)
+    if _use_compiled(inp_positions, backend):
+        cw, cidx = torch.ops.lfcc.cconv_geometry(
+            inp_positions, out_positions, e, neighbors.index, neighbors.row_splits, list(options.kernel_size),
+            options.interpolation, options.mapping, options.align_corners, options.window, options.normalize)
+    else:
+        cidx, cw = torch_impl.cconv_geometry(inp_positions, out_positions, e, neighbors, options)
+    return Geometry(neighbors, cidx, cw)
+
+
+def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geometry,
+                backend: str = "auto") -> torch.Tensor:
+    """out[q] = sum over q's pairs and taps of weight * W[tap]^T f[neighbour]; filters [kz, ky, kx, Cin, Cout]."""
+    if filters.dim() != 5:
+        raise ValueError(f"filters must have shape [kz, ky, kx, Cin, Cout], got {list(filters.shape)}")
+    if inp_features.dim() != 2 or inp_features.shape[1] != filters.shape[3]:
+        raise ValueError(f"inp_features must be [N, {filters.shape[3]}] to match filters, got {list(inp_features.shape)}")
+    _check_same("dtype", filters=filters, inp_features=inp_features, corner_weight=geometry.corner_weight)
+    _check_same("device", filters=filters, inp_features=inp_features, corner_weight=geometry.corner_weight)
+    nbr = geometry.neighbors
+    if nbr.index.numel() and int(nbr.index.max()) >= inp_features.shape[0]:
+        raise ValueError("geometry refers to more input points than inp_features has")
+    if _use_compiled(filters, backend):
+        return torch.ops.lfcc.cconv_apply(filters, inp_features, geometry.corner_index, geometry.corner_weight,
+                                          nbr.index, nbr.row_splits)
+    return torch_impl.cconv_apply(filters, inp_features, geometry)
+
+
+class ContinuousConv(nn.Module):
+    """Continuous convolution layer (paper eq. 7; Open3D ContinuousConv semantics).
+
+    forward(inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
+    pass `geometry` (from `cconv_geometry`) to share one step's geometry between layers, or
+    `neighbors` (from `radius_search`) to share the search; otherwise both are computed here
+    with radius extent / 2.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size=(4, 4, 4), extent: float | None = None,
+                 interpolation: str = "linear", mapping: str = "ball_to_cube_volume_preserving",
+                 align_corners: bool = True, window: str = "poly6", normalize: bool = False, bias: bool = True,
+                 ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05):
+        super().__init__()
+        self.options = ConvOptions(tuple(kernel_size), interpolation, mapping, align_corners, window, normalize)
+        self.in_channels, self.out_channels = in_channels, out_channels
+        self.extent, self.ignore_query_points, self.backend = extent, ignore_query_points, backend
+        self.kernel = nn.Parameter(torch.empty(*self.options.kernel_size, in_channels, out_channels))
+        self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
+        nn.init.uniform_(self.kernel, -init_scale, init_scale)
+
+    def forward(self, inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
+        if geometry is None:
+            extents = self.extent if extents is None else extents
+            if extents is None:
+                raise ValueError("ContinuousConv needs an extent: pass extents= or set extent in the constructor")
+            if neighbors is None:
+                e = _extents_tensor(extents, out_positions).detach()
+                radius = 0.5 * float(e.max()) if e.numel() else 1.0
+                neighbors = radius_search(inp_positions, out_positions, radius, self.ignore_query_points, self.backend)
+                if e.numel() > 1:
+                    neighbors = restrict_to_radii(neighbors, 0.5 * e)
+            geometry = cconv_geometry(inp_positions, out_positions, extents, neighbors, self.options, self.backend)
+        out = cconv_apply(self.kernel, inp_features, geometry, self.backend)
+        return out if self.bias is None else out + self.bias
+
+    def extra_repr(self) -> str:
+        o = self.options
+        return (f"{self.in_channels}, {self.out_channels}, kernel_size={o.kernel_size}, "
+                f"interpolation={o.interpolation}, mapping={o.mapping}, window={o.window}, normalize={o.normalize}")

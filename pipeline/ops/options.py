@@ -1,0 +1,64 @@
+"""Options of the continuous convolution and the named results shared by its implementations."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+INTERPOLATIONS = ("linear", "linear_border", "nearest")
+MAPPINGS = ("ball_to_cube_volume_preserving", "ball_to_cube_radial", "identity")
+WINDOWS = ("poly6", "none")
+
+
+@dataclass(frozen=True)
+class ConvOptions:
+    """How relative positions become filter taps (Open3D ContinuousConv semantics).
+
+    kernel_size is (kz, ky, kx), the filter layout [kz, ky, kx, Cin, Cout].
+    """
+
+    kernel_size: tuple[int, int, int] = (4, 4, 4)
+    interpolation: str = "linear"
+    mapping: str = "ball_to_cube_volume_preserving"
+    align_corners: bool = True
+    window: str = "poly6"
+    normalize: bool = False
+
+    def __post_init__(self) -> None:
+        ks = tuple(int(k) for k in self.kernel_size)
+        if len(ks) != 3 or min(ks) < 1:
+            raise ValueError(f"kernel_size must be three positive ints (kz, ky, kx), got {self.kernel_size!r}")
+        object.__setattr__(self, "kernel_size", ks)
+        for name, allowed in (("interpolation", INTERPOLATIONS), ("mapping", MAPPINGS), ("window", WINDOWS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+
+    @property
+    def taps_per_neighbor(self) -> int:
+        return 1 if self.interpolation == "nearest" else 8
+
+    @property
+    def num_taps(self) -> int:
+        kz, ky, kx = self.kernel_size
+        return kz * ky * kx
+
+
+class Neighbors(NamedTuple):
+    """CSR neighbour lists: row q holds index[row_splits[q]:row_splits[q+1]]."""
+
+    row_splits: torch.Tensor  # [M + 1] int64
+    index: torch.Tensor  # [P] int64
+    sqdist: torch.Tensor  # [P]
+
+    @property
+    def counts(self) -> torch.Tensor:
+        return self.row_splits[1:] - self.row_splits[:-1]
+
+
+class Geometry(NamedTuple):
+    """Per-pair filter taps and weights (window, interpolation, normalisation folded in)."""
+
+    neighbors: Neighbors
+    corner_index: torch.Tensor  # [P, C] int32
+    corner_weight: torch.Tensor  # [P, C]

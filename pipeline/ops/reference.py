@@ -1,0 +1,126 @@
+"""Slow, obviously correct reference of the ops: loops over points, one formula per line.
+
+Written from the specification (NOTES §2-3, Open3D semantics) in float64 torch scalar
+operations, so autograd through it gives reference gradients too. For tests only.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from pipeline.ops.options import ConvOptions
+
+
+def radius_search(points, queries, radius, ignore_query_point=False):
+    """List of neighbour-index lists, one per query, ascending."""
+    result = []
+    for q in queries.tolist():
+        row = []
+        for i, p in enumerate(points.tolist()):
+            d2 = (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
+            if d2 <= radius * radius and not (ignore_query_point and p == q):
+                row.append(i)
+        result.append(row)
+    return result
+
+
+def _value(v) -> float:
+    return float(v.detach()) if isinstance(v, torch.Tensor) else float(v)
+
+
+def _sign(v):
+    return 1.0 if _value(v) >= 0 else -1.0
+
+
+def map_point(p, mapping):
+    """Unit-ball coordinates p (3 scalar tensors) -> cube [-0.5, 0.5]^3."""
+    x, y, z = p
+    if mapping == "identity":
+        return [0.5 * x, 0.5 * y, 0.5 * z]
+    if mapping == "ball_to_cube_radial":
+        m = max(abs(_value(x)), abs(_value(y)), abs(_value(z)))
+        if m < 1e-8:
+            return [x * 0, y * 0, z * 0]
+        m = torch.stack([x.abs(), y.abs(), z.abs()]).max()
+        n = torch.sqrt(x * x + y * y + z * z)
+        return [0.5 * c * n / m for c in (x, y, z)]
+    # volume preserving: ball -> cylinder -> cube (Griepentrog et al. 2008)
+    if _value(x * x + y * y + z * z) < 1e-12:
+        return [x * 0, y * 0, z * 0]
+    n = torch.sqrt(x * x + y * y + z * z)
+    if 1.25 * _value(z * z) > _value(x * x + y * y):
+        s = torch.sqrt(3 * n / (n + z.abs()))
+        x, y, z = x * s, y * s, _sign(z) * n
+    else:
+        s = n / torch.sqrt(x * x + y * y)
+        x, y, z = x * s, y * s, 1.5 * z
+    if _value(x * x + y * y) < 1e-12:
+        x, y = x * 0, y * 0
+    elif abs(_value(y)) <= abs(_value(x)):
+        t = _sign(x) * torch.sqrt(x * x + y * y)
+        x, y = t, t * (4 / math.pi) * torch.atan(y / x)
+    else:
+        t = _sign(y) * torch.sqrt(x * x + y * y)
+        x, y = t * (4 / math.pi) * torch.atan(x / y), t
+    return [0.5 * x, 0.5 * y, 0.5 * z]
+
+
+def grid_coordinate(q, K, align_corners):
+    if align_corners:
+        return (q + 0.5) * (K - 1)
+    return q * K + K // 2 - (0.5 if K % 2 == 0 else 0.0)
+
+
+def taps(u, K, interpolation):
+    """[(ix, iy, iz), weight] for grid coordinates u = (ux, uy, uz) and K = (Kx, Ky, Kz)."""
+    if interpolation == "nearest":
+        i = [min(max(int(math.floor(abs(_value(c)) + 0.5) * _sign(c)), 0), k - 1) for c, k in zip(u, K)]
+        return [(tuple(i), torch.ones((), dtype=torch.float64))]
+    corners = []
+    for bz in (0, 1):
+        for by in (0, 1):
+            for bx in (0, 1):
+                index, weight, inside = [], 1.0, True
+                for c, k, b in zip(u, K, (bx, by, bz)):
+                    lo = math.floor(_value(c))
+                    if interpolation == "linear":
+                        i0 = min(max(lo, 0), k - 1)
+                        i = min(i0 + 1, k - 1) if b else i0
+                        frac = torch.clamp(c - i0, 0.0, 1.0)
+                    else:  # linear_border: zero outside the grid
+                        i0 = lo
+                        i = i0 + b
+                        frac = c - i0
+                        inside = inside and 0 <= i < k
+                    index.append(i)
+                    weight = weight * (frac if b else 1 - frac)
+                if inside:
+                    corners.append((tuple(index), weight))
+    return corners
+
+
+def continuous_conv(filters, inp_features, inp_positions, out_positions, extents, neighbors, options: ConvOptions):
+    """out[q] = 1/psi sum_i a_i sum_taps w W[iz, iy, ix]^T f_i; neighbors: a list of index lists."""
+    kz, ky, kx, _, cout = filters.shape
+    K = (kx, ky, kz)
+    ext = torch.as_tensor(extents, dtype=inp_positions.dtype)
+    rows = []
+    for q, nbrs in enumerate(neighbors):
+        e = ext if ext.dim() == 0 else ext[q]
+        total = torch.zeros(cout, dtype=filters.dtype)
+        psi = 0.0
+        for i in nbrs:
+            d = inp_positions[i] - out_positions[q]
+            a = torch.ones((), dtype=d.dtype)
+            if options.window == "poly6":
+                a = torch.clamp(1 - (d * d).sum() / (e / 2) ** 2, min=0) ** 3
+            psi = psi + a
+            qc = map_point(list(2 * d / e), options.mapping)
+            u = [grid_coordinate(c, k, options.align_corners) for c, k in zip(qc, K)]
+            for (ix, iy, iz), w in taps(u, K, options.interpolation):
+                total = total + a * w * (inp_features[i] @ filters[iz, iy, ix])
+        if options.normalize and _value(psi) != 0:
+            total = total / psi
+        rows.append(total)
+    return torch.stack(rows) if rows else filters.new_zeros(0, cout)

@@ -1,0 +1,45 @@
+"""The output root and its stable sub-folders: the one place that knows the layout."""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+
+@dataclass(frozen=True)
+class Paths:
+    root: Path
+    scenes: Path
+    dataset: Path
+    checkpoints: Path
+    eval: Path
+    reports: Path
+    mlruns: Path
+    runs: Path
+
+    @classmethod
+    def from_config(cls, paths_cfg) -> "Paths":
+        return cls(**{k: Path(getattr(paths_cfg, k)).expanduser().absolute() for k in cls.__dataclass_fields__})
+
+    def ensure(self) -> "Paths":
+        for p in (self.root, self.scenes, self.dataset, self.checkpoints, self.eval, self.reports, self.mlruns):
+            p.mkdir(parents=True, exist_ok=True)
+        return self
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write through a temporary file in the same folder and rename: readers never see half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,148 @@
+"""MLflow tracking for every stage: the only module that imports mlflow.
+
+A stage run is an MLflow run; a run started while another is active (a pipeline such
+as `lfcc data` or `lfcc demo`) is nested under it. Runs log the resolved config (as
+params and as config.yaml), versions as tags, metrics in batches, and artifacts.
+Default store: sqlite:///<root>/mlflow.db with artifacts under <root>/mlruns;
+$MLFLOW_TRACKING_URI (or tracking.uri) wins.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline.paths import Paths
+from pipeline.versions import versions
+
+log = logging.getLogger(__name__)
+
+
+def tracking_uri(tracking_cfg, paths: Paths) -> str:
+    if tracking_cfg.uri:
+        return tracking_cfg.uri
+    if os.environ.get("MLFLOW_TRACKING_URI"):
+        return os.environ["MLFLOW_TRACKING_URI"]
+    return f"sqlite:///{paths.root / 'mlflow.db'}"
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, str]:
+    out: dict[str, str] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = str(d)[:6000]
+    return out
+
+
+class Run:
+    """One MLflow run: buffered metrics, params, artifacts."""
+
+    def __init__(self, run_id: str | None, batch: int):
+        self.run_id = run_id
+        self._batch = batch
+        self._pending: list = []
+
+    @property
+    def active(self) -> bool:
+        return self.run_id is not None
+
+    def log_metric(self, key: str, value: float, step: int = 0) -> None:
+        if not self.active:
+            return
+        from mlflow.entities import Metric
+
+        self._pending.append(Metric(key, float(value), int(time.time() * 1000), int(step)))
+        if len(self._pending) >= self._batch:
+            self.flush()
+
+    def log_metrics(self, metrics: dict[str, float], step: int = 0) -> None:
+        for k, v in metrics.items():
+            self.log_metric(k, v, step)
+
+    def flush(self) -> None:
+        if not (self.active and self._pending):
+            return
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient()
+        for i in range(0, len(self._pending), 1000):
+            client.log_batch(self.run_id, metrics=self._pending[i:i + 1000])
+        self._pending = []
+
+    def log_params(self, params: dict[str, Any]) -> None:
+        if self.active:
+            import mlflow
+
+            mlflow.log_params({k: str(v)[:6000] for k, v in params.items()})
+
+    def set_tags(self, tags: dict[str, Any]) -> None:
+        if self.active:
+            import mlflow
+
+            mlflow.set_tags({k: str(v) for k, v in tags.items()})
+
+    def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
+        if not self.active:
+            return
+        import mlflow
+
+        path = Path(path)
+        if path.is_dir():
+            mlflow.log_artifacts(str(path), artifact_path)
+        elif path.exists():
+            mlflow.log_artifact(str(path), artifact_path)
+
+    def log_text(self, text: str, name: str) -> None:
+        if self.active:
+            import mlflow
+
+            mlflow.log_text(text, name)
+
+
+def _experiment_id(name: str, paths: Paths) -> str:
+    import mlflow
+
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return mlflow.create_experiment(name, artifact_location=paths.mlruns.as_uri())
+
+
+@contextlib.contextmanager
+def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None) -> Iterator[Run]:
+    """An MLflow run for one stage (nested when a run is already active)."""
+    paths = Paths.from_config(cfg.paths)
+    tcfg = cfg.tracking
+    if not tcfg.enabled:
+        yield Run(None, tcfg.metric_batch)
+        return
+    import mlflow
+
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    paths.root.mkdir(parents=True, exist_ok=True)
+    mlflow.set_tracking_uri(tracking_uri(tcfg, paths))
+    nested = mlflow.active_run() is not None
+    if not nested:
+        mlflow.set_experiment(experiment_id=_experiment_id(tcfg.experiment, paths))
+    name = run_name or tcfg.run_name or stage
+    with mlflow.start_run(run_name=name, nested=nested) as active:
+        run = Run(active.info.run_id, tcfg.metric_batch)
+        resolved = OmegaConf.to_container(cfg, resolve=True)
+        run.log_params(_flatten(resolved))
+        run.log_text(OmegaConf.to_yaml(resolved), "config.yaml")
+        run.set_tags({"lfcc.stage": stage, **{f"version.{k}": v for k, v in versions().items()}})
+        try:
+            yield run
+        except BaseException:
+            run.flush()
+            mlflow.set_tag("lfcc.status", "failed")
+            raise
+        run.flush()
+        mlflow.set_tag("lfcc.status", "finished")

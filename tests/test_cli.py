@@ -1,0 +1,50 @@
+"""The lfcc command: help, versions, and clear errors with their exit codes."""
+import pytest
+
+from conftest import run_lfcc
+from pipeline.cli import EXIT_CONFIG, EXIT_NOT_BUILT, STAGES
+
+
+def test_help_lists_every_stage_with_a_line():
+    r = run_lfcc("--help")
+    assert r.returncode == 0
+    for name, stage in STAGES.items():
+        assert f"{name}  " in r.stdout and stage.help[:30] in r.stdout
+
+
+def test_version_names_lfcc_torch_solver_and_extension():
+    r = run_lfcc("--version")
+    assert r.returncode == 0
+    for key in ("lfcc:", "torch:", "pysplishsplash:", "extension:"):
+        assert key in r.stdout
+    assert "flags" in r.stdout  # the compiled extension's build info
+
+
+def test_unknown_stage():
+    r = run_lfcc("trian")
+    assert r.returncode == EXIT_CONFIG and "unknown stage 'trian'" in r.stderr
+
+
+def test_stage_help_and_cfg_job(out_root):
+    r = run_lfcc("train", "--help")
+    assert r.returncode == 0 and "experiment:" in r.stdout and "ablation_no_window" in r.stdout
+    r = run_lfcc("train", "+experiment=ablation_no_window", "--cfg", "job")
+    assert r.returncode == 0 and "window: none" in r.stdout
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("model.windw=none", "Key 'windw' not in 'ModelConfig'"),
+    ("train.iterations=abc", "full_key: train.iterations"),
+    ("model.window=square", "choose one of: poly6, none"),
+])
+def test_bad_config_exits_2_naming_the_key(out_root, override, expected):
+    r = run_lfcc("train", override)
+    assert r.returncode == EXIT_CONFIG, r.stderr
+    assert expected in r.stderr
+    assert not (out_root / "runs").exists()  # nothing was started
+
+
+@pytest.mark.parametrize("name", [n for n, s in STAGES.items() if s.target is None])
+def test_unbuilt_stage_says_so_and_exits_non_zero(out_root, name):
+    r = run_lfcc(name)
+    assert r.returncode == EXIT_NOT_BUILT and "not built yet" in r.stderr

@@ -1,0 +1,76 @@
+"""Every config in conf/ composes and validates; bad values are rejected before any work."""
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from pipeline import config
+from pipeline.cli import STAGES
+from pipeline.paths import CONF_DIR
+
+config.register()
+PRIMARY = sorted({s.config for s in STAGES.values()})
+GROUPS = sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ("experiment", "sweep"))
+
+
+def composed(name, overrides=()):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+def test_every_yaml_belongs_to_a_stage_or_group():
+    top = {p.stem for p in CONF_DIR.glob("*.yaml")} - {"common"}
+    assert top == set(PRIMARY)
+
+
+@pytest.mark.parametrize("name", PRIMARY)
+def test_primary_configs_compose_and_validate(name):
+    cfg = config.validate(composed(name))
+    assert isinstance(cfg, config.SCHEMAS[name])
+
+
+def group_options():
+    for group in GROUPS:
+        for option in sorted((CONF_DIR / group).glob("*.yaml")):
+            users = [n for n in PRIMARY if group in config.SCHEMAS[n].__dataclass_fields__]
+            yield pytest.param(users[0], group, option.stem, id=f"{group}={option.stem}")
+
+
+@pytest.mark.parametrize("primary, group, option", list(group_options()))
+def test_every_group_option_composes(primary, group, option):
+    config.validate(composed(primary, [f"{group}={option}"]))
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
+@pytest.mark.parametrize("primary", ["train", "eval"])
+def test_every_experiment_composes(primary, experiment):
+    cfg = config.validate(composed(primary, [f"+experiment={experiment}"]))
+    assert cfg.model.name in ("cconv", "pcnn")
+
+
+def test_experiment_overrides_land():
+    assert composed("train", ["+experiment=ablation_no_window"]).model.window == "none"
+    assert composed("train", ["+experiment=ablation_no_interpolation"]).model.interpolation == "nearest"
+    naive = composed("train", ["+experiment=ablation_naive_loss"]).train
+    assert naive.naive_loss and naive.loss_gamma == 1.0
+    assert composed("train", ["+experiment=pcnn"]).model.name == "pcnn"
+
+
+def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("LFCC_ROOT", str(tmp_path))
+    cfg = composed("data")
+    assert Path(cfg.paths.dataset) == tmp_path / "dataset"
+    assert Path(cfg.dataset.store) == tmp_path / "dataset" / "default-v1.zarr"
+
+
+@pytest.mark.parametrize("override, key", [
+    ("model.window=square", "model.window"),
+    ("solver.boundary=magic", "solver.boundary"),
+    ("scene.bodies=[3,1]", "scene.bodies"),
+    ("dataset.duration=-1", "dataset.duration"),
+    ("+model.colour=red", "model.colour"),
+])
+def test_out_of_range_values_name_the_key(override, key):
+    primary = "train" if override.lstrip("+").startswith("model") else "data"
+    with pytest.raises(config.ConfigError, match=key.replace(".", "\\.")):
+        config.validate(composed(primary, [override]))

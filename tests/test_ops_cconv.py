@@ -1,0 +1,219 @@
+"""Continuous convolution: values against the slow reference, gradients by gradcheck."""
+import itertools
+import math
+
+import pytest
+import torch
+
+from pipeline.ops import ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import reference
+from pipeline.ops.options import INTERPOLATIONS, MAPPINGS
+
+F64 = torch.float64
+ALL_OPTIONS = [ConvOptions((3, 4, 5), i, m, a, w, n)
+               for i, m, a, w, n in itertools.product(INTERPOLATIONS, MAPPINGS, (True, False), ("poly6", "none"),
+                                                      (False, True))]
+
+
+def ragged_scene(seed=0, n_inp=40, n_out=25, dtype=F64):
+    """Random points, some queries far from every input point (empty rows)."""
+    g = torch.Generator().manual_seed(seed)
+    inp = torch.rand(n_inp, 3, generator=g, dtype=dtype)
+    out = torch.rand(n_out, 3, generator=g, dtype=dtype)
+    out[:3] += 5.0  # no neighbours
+    return inp, out
+
+
+def neighbour_lists(nb):
+    rs = nb.row_splits.tolist()
+    return [nb.index[rs[q]:rs[q + 1]].tolist() for q in range(len(rs) - 1)]
+
+
+@pytest.mark.parametrize("options", ALL_OPTIONS, ids=str)
+def test_values_match_reference_for_every_option(options):
+    inp, out = ragged_scene()
+    extent = 0.6
+    nb = radius_search(inp, out, extent / 2)
+    assert (nb.counts == 0).any() and nb.counts.max() > 3
+    g = torch.Generator().manual_seed(2)
+    W = torch.randn(*options.kernel_size, 2, 3, generator=g, dtype=F64)
+    f = torch.randn(inp.shape[0], 2, generator=g, dtype=F64)
+    ours = cconv_apply(W, f, cconv_geometry(inp, out, extent, nb, options))
+    ref = reference.continuous_conv(W, f, inp, out, extent, neighbour_lists(nb), options)
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12)
+    vec = cconv_apply(W, f, cconv_geometry(inp, out, extent, nb, options, backend="torch"), backend="torch")
+    torch.testing.assert_close(vec, ref, rtol=1e-10, atol=1e-12)
+
+
+def test_per_query_extents_and_float32():
+    inp, out = ragged_scene(dtype=torch.float32)
+    extents = torch.linspace(0.4, 0.8, out.shape[0])
+    conv = ContinuousConv(2, 3, (4, 4, 4))
+    f = torch.randn(inp.shape[0], 2)
+    ours = conv(f, inp, out, extents=extents)
+    nb = radius_search(inp, out, 0.4)
+    lists = [[i for i in row if float(((inp[i] - out[q]) ** 2).sum()) <= (extents[q] / 2) ** 2]
+             for q, row in enumerate(neighbour_lists(nb))]
+    ref = reference.continuous_conv(conv.kernel.detach().double(), f.double(), inp.double(), out.double(),
+                                    extents.double(), lists, conv.options) + conv.bias.detach().double()
+    torch.testing.assert_close(ours.double(), ref, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("options", [o for o in ALL_OPTIONS if o.align_corners], ids=str)
+def test_gradcheck_features_filters_positions_extents(options):
+    inp0, out0 = ragged_scene(seed=3, n_inp=14, n_out=9)
+    nb = radius_search(inp0, out0, 0.35)
+    g = torch.Generator().manual_seed(4)
+    W = torch.randn(*options.kernel_size, 2, 2, generator=g, dtype=F64, requires_grad=True)
+    f = torch.randn(inp0.shape[0], 2, generator=g, dtype=F64, requires_grad=True)
+    inp, out = inp0.clone().requires_grad_(), out0.clone().requires_grad_()
+    extents = torch.full((out0.shape[0],), 0.7, dtype=F64, requires_grad=True)
+
+    def fn(W, f, inp, out, extents):
+        return cconv_apply(W, f, cconv_geometry(inp, out, extents, nb, options))
+
+    assert torch.autograd.gradcheck(fn, (W, f, inp, out, extents), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_gradients_match_autograd_through_reference():
+    inp0, out0 = ragged_scene(seed=5, n_inp=20, n_out=10)
+    options = ConvOptions()
+    nb = radius_search(inp0, out0, 0.3)
+    W = torch.randn(4, 4, 4, 2, 2, dtype=F64)
+    f = torch.randn(20, 2, dtype=F64)
+    grads = []
+    for impl in ("ours", "reference"):
+        inp, out = inp0.clone().requires_grad_(), out0.clone().requires_grad_()
+        Wr, fr = W.clone().requires_grad_(), f.clone().requires_grad_()
+        if impl == "ours":
+            y = cconv_apply(Wr, fr, cconv_geometry(inp, out, 0.6, nb, options))
+        else:
+            y = reference.continuous_conv(Wr, fr, inp, out, 0.6, neighbour_lists(nb), options)
+        (y * torch.arange(y.numel(), dtype=F64).view_as(y)).sum().backward()
+        grads.append([inp.grad, out.grad, Wr.grad, fr.grad])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+
+
+SINGULAR = {  # offsets of the input point from the query, in exactly representable values
+    "centre": [0.0, 0.0, 0.0], "z_axis": [0.0, 0.0, 0.25], "z_axis_down": [0.0, 0.0, -0.25],
+    "x_axis": [0.25, 0.0, 0.0], "y_axis": [0.0, -0.125, 0.0], "diagonal_xy": [0.125, 0.125, 0.0625],
+    "anti_diagonal": [-0.125, 0.125, 0.03125], "cone_5z2_eq_4r2": [0.125, 0.0625, 0.125],
+    "three_way_tie": [0.125, 0.125, 0.125], "tie_xz": [0.125, 0.03125, -0.125],
+}
+
+
+@pytest.mark.parametrize("mapping", MAPPINGS)
+@pytest.mark.parametrize("where", SINGULAR)
+def test_mapping_singular_points_stay_finite_and_exact(mapping, where):
+    query = torch.tensor([[0.25, 0.5, 0.125]], dtype=F64)
+    inp = (query + torch.tensor([SINGULAR[where]], dtype=F64)).requires_grad_()
+    out = query.clone().requires_grad_()
+    nb = radius_search(inp.detach(), out.detach(), 0.5)
+    assert nb.index.numel() == 1
+    options = ConvOptions((4, 4, 4), "linear", mapping, True, "poly6", False)
+    W = torch.randn(4, 4, 4, 1, 1, generator=torch.Generator().manual_seed(6), dtype=F64)
+    f = torch.ones(1, 1, dtype=F64)
+
+    def fn(inp, out):
+        return cconv_apply(W, f, cconv_geometry(inp, out, 1.0, nb, options))
+
+    y = fn(inp, out)
+    y.sum().backward()
+    assert torch.isfinite(y).all() and torch.isfinite(inp.grad).all() and torch.isfinite(out.grad).all()
+    # Central differences across a kink err by O(eps): small steps, except at the centre
+    # and on the z axis, where steps under ~5e-7 fall inside Open3D's 1e-12 cut-offs.
+    eps = 1e-6 if where in ("centre", "z_axis", "z_axis_down") else 1e-8
+    assert torch.autograd.gradcheck(fn, (inp, out), eps=eps, atol=1e-6, rtol=1e-5)
+
+
+def test_dense_special_case_equals_conv3d():
+    """Identity mapping + nearest taps on an integer grid is an ordinary 3x3x3 convolution."""
+    G, cin, cout = 5, 2, 3
+    grid = torch.stack(torch.meshgrid(*[torch.arange(G, dtype=F64)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pos = grid[:, [2, 1, 0]]  # (x, y, z) with z slowest: row-major [z, y, x] volume order
+    feats = torch.randn(G ** 3, cin, dtype=F64)
+    W = torch.randn(3, 3, 3, cin, cout, dtype=F64)
+    # the 3x3x3 block of grid neighbours of every point (Chebyshev distance <= 1)
+    cheb = (pos[None, :, :] - pos[:, None, :]).abs().amax(-1)
+    rows, cols = torch.nonzero(cheb <= 1, as_tuple=True)
+    counts = torch.bincount(rows, minlength=G ** 3)
+    nb = Neighbors(torch.cat([counts.new_zeros(1), counts.cumsum(0)]), cols, ((pos[cols] - pos[rows]) ** 2).sum(1))
+    options = ConvOptions((3, 3, 3), "nearest", "identity", False, "none", False)
+    ours = cconv_apply(W, feats, cconv_geometry(pos, pos, 3.0, nb, options))
+    volume = feats.T.reshape(1, cin, G, G, G)
+    dense = torch.nn.functional.conv3d(volume, W.permute(4, 3, 0, 1, 2), padding=1)
+    torch.testing.assert_close(ours, dense.reshape(cout, -1).T)
+
+
+def test_zero_neighbours_and_empty_sets_give_empty_or_zero_results():
+    options = ConvOptions()
+    W = torch.randn(4, 4, 4, 2, 3)
+    inp, far = torch.rand(10, 3), torch.rand(4, 3) + 10
+    nb = radius_search(inp, far, 0.1)
+    assert torch.equal(cconv_apply(W, torch.randn(10, 2), cconv_geometry(inp, far, 0.2, nb, options)),
+                       torch.zeros(4, 3))
+    empty = torch.zeros(0, 3)
+    nb = radius_search(empty, far, 0.1)
+    assert torch.equal(cconv_apply(W, torch.zeros(0, 2), cconv_geometry(empty, far, 0.2, nb, options)),
+                       torch.zeros(4, 3))
+    nb = radius_search(inp, empty, 0.1)
+    assert cconv_apply(W, torch.randn(10, 2), cconv_geometry(inp, empty, 0.2, nb, options)).shape == (0, 3)
+
+
+def test_shared_geometry_equals_per_layer_search():
+    inp, out = ragged_scene(dtype=torch.float32)
+    conv = ContinuousConv(2, 4, extent=0.5)
+    f = torch.randn(inp.shape[0], 2)
+    geometry = cconv_geometry(inp, out, 0.5, radius_search(inp, out, 0.25), conv.options)
+    torch.testing.assert_close(conv(f, inp, out), conv(f, inp, out, geometry=geometry))
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(features=torch.zeros(40, 5)), "inp_features must be"),
+    (dict(features=torch.zeros(40, 2, dtype=F64)), "one dtype"),
+    (dict(filters=torch.zeros(4, 4, 2, 3)), "kz, ky, kx, Cin, Cout"),
+    (dict(extents=-1.0), "positive"),
+    (dict(extents=torch.ones(3)), "one value per output point"),
+])
+def test_bad_input_is_rejected_clearly(bad, message):
+    inp, out = ragged_scene(dtype=torch.float32)
+    nb = radius_search(inp, out, 0.3)
+    args = dict(filters=torch.zeros(4, 4, 4, 2, 3), features=torch.zeros(40, 2), extents=0.6)
+    args.update(bad)
+    with pytest.raises((ValueError, TypeError), match=message):
+        geometry = cconv_geometry(inp, out, args["extents"], nb, ConvOptions())
+        cconv_apply(args["filters"], args["features"], geometry)
+
+
+def test_bad_options_and_neighbour_lists_are_rejected():
+    with pytest.raises(ValueError, match="interpolation must be one of"):
+        ConvOptions(interpolation="cubic")
+    inp, out = ragged_scene(dtype=torch.float32)
+    nb = radius_search(inp, out, 0.3)
+    broken = Neighbors(nb.row_splits, nb.index + 1000, nb.sqdist)
+    with pytest.raises(ValueError, match="out of range"):
+        cconv_geometry(inp, out, 0.6, broken, ConvOptions())
+
+
+def test_opcheck_passes_for_every_op():
+    inp, out = ragged_scene(n_inp=12, n_out=6)
+    nb = radius_search(inp, out, 0.4)
+    args = (inp.clone().requires_grad_(), out.clone().requires_grad_(), torch.tensor(0.8, dtype=F64), nb.index,
+            nb.row_splits, [4, 4, 4], "linear", "ball_to_cube_volume_preserving", True, "poly6", False)
+    torch.library.opcheck(torch.ops.lfcc.cconv_geometry.default, args)
+    cw, cidx = torch.ops.lfcc.cconv_geometry(*[a.detach() if isinstance(a, torch.Tensor) else a for a in args])
+    apply_args = (torch.randn(4, 4, 4, 2, 3, dtype=F64, requires_grad=True),
+                  torch.randn(12, 2, dtype=F64, requires_grad=True), cidx, cw.requires_grad_(), nb.index,
+                  nb.row_splits)
+    torch.library.opcheck(torch.ops.lfcc.cconv_apply.default, apply_args)
+    torch.library.opcheck(torch.ops.lfcc.radius_search.default, (inp, out, 0.4, True),
+                          test_utils=("test_schema", "test_faketensor", "test_autograd_registration"))
+
+
+def test_missing_build_names_the_fix(monkeypatch):
+    from pipeline.ops import _ext
+
+    monkeypatch.setitem(__import__("sys").modules, "pipeline._C", None)
+    with pytest.raises(_ext.ExtensionMissingError, match="make setup"):
+        _ext.load.__wrapped__()

@@ -1,0 +1,84 @@
+"""radius_search against brute force, including the awkward cases."""
+import pytest
+import torch
+
+from pipeline.ops import radius_search, reference
+
+
+def as_lists(nb):
+    rs = nb.row_splits.tolist()
+    return [sorted(nb.index[rs[q]:rs[q + 1]].tolist()) for q in range(len(rs) - 1)]
+
+
+def check_against_brute_force(points, queries, radius, ignore):
+    nb = radius_search(points, queries, radius, ignore)
+    assert nb.row_splits.dtype == torch.int64 and nb.index.dtype == torch.int64
+    assert as_lists(nb) == reference.radius_search(points, queries, radius, ignore)
+    d2 = ((points[nb.index] - torch.repeat_interleave(queries, nb.counts, dim=0)) ** 2).sum(1)
+    torch.testing.assert_close(nb.sqdist, d2.to(nb.sqdist.dtype))
+    return nb
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("ignore", [False, True])
+def test_random_points_match_brute_force(dtype, ignore):
+    g = torch.Generator().manual_seed(1)
+    points = torch.rand(300, 3, generator=g, dtype=dtype)
+    queries = torch.cat([points[:50], torch.rand(50, 3, generator=g, dtype=dtype)])
+    check_against_brute_force(points, queries, 0.15, ignore)
+
+
+def test_duplicates_isolated_and_far_points():
+    pts = torch.tensor([[0.0, 0, 0], [0.0, 0, 0], [0.05, 0, 0], [5.0, 5, 5], [1e6, -1e6, 3e5], [0.1, 0, 0]],
+                       dtype=torch.float64)
+    queries = torch.tensor([[0.0, 0, 0], [5.0, 5, 5], [1e6, -1e6, 3e5], [-3.0, 0, 0]], dtype=torch.float64)
+    nb = check_against_brute_force(pts, queries, 0.1, ignore=False)
+    assert as_lists(nb)[0] == [0, 1, 2, 5]  # inclusive at exactly the radius
+    nb = check_against_brute_force(pts, queries, 0.1, ignore=True)
+    assert as_lists(nb) == [[2, 5], [], [], []]  # both duplicates of the query are excluded
+
+
+def test_zero_points_and_zero_queries():
+    empty = torch.zeros(0, 3)
+    some = torch.rand(5, 3)
+    nb = radius_search(empty, some, 0.1)
+    assert nb.row_splits.tolist() == [0] * 6 and nb.index.numel() == 0
+    nb = radius_search(some, empty, 0.1)
+    assert nb.row_splits.tolist() == [0] and nb.index.numel() == 0
+
+
+def test_result_does_not_depend_on_thread_count():
+    pts = torch.rand(2000, 3)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = radius_search(pts, pts, 0.08, True)
+        torch.set_num_threads(2)
+        two = radius_search(pts, pts, 0.08, True)
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(one, two):
+        assert torch.equal(a, b)
+
+
+def test_torch_backend_matches_compiled():
+    pts = torch.rand(400, 3, dtype=torch.float64)
+    a = radius_search(pts, pts[:100], 0.12, True)
+    b = radius_search(pts, pts[:100], 0.12, True, backend="torch")
+    assert as_lists(a) == as_lists(b)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(points=torch.zeros(4, 2)), "shape \\[N, 3\\]"),
+    (dict(points=torch.zeros(4, 3, dtype=torch.int64)), "float32 or float64"),
+    (dict(points=torch.tensor([[0.0, float("nan"), 0.0]])), "non-finite"),
+    (dict(radius=-0.1), "positive finite"),
+    (dict(radius=float("inf")), "positive finite"),
+    (dict(queries=torch.zeros(3, 3, dtype=torch.float64)), "one dtype"),
+    (dict(queries=torch.zeros(3, 3, device="meta")), "one device"),
+])
+def test_bad_input_is_rejected_clearly(bad, message):
+    args = dict(points=torch.zeros(4, 3), queries=torch.zeros(3, 3), radius=0.1)
+    args.update(bad)
+    with pytest.raises((ValueError, TypeError), match=message):
+        radius_search(**args)
