@@ -75,6 +75,25 @@ def test_gradcheck_features_filters_positions_extents(options):
     assert torch.autograd.gradcheck(fn, (W, f, inp, out, extents), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.parametrize("cin, cout", [(2, 3), (8, 2)], ids=["patch_gemm", "features_first"])
+@pytest.mark.parametrize("options", [ConvOptions(), ConvOptions((2, 3, 4), "nearest", "identity", False, "none", True)],
+                         ids=str)
+def test_both_kernel_strategies_match_reference(cin, cout, options):
+    inp0, out0 = ragged_scene(seed=7, n_inp=14, n_out=9)
+    nb = radius_search(inp0, out0, 0.35)
+    g = torch.Generator().manual_seed(8)
+    W = torch.randn(*options.kernel_size, cin, cout, generator=g, dtype=F64, requires_grad=True)
+    f = torch.randn(inp0.shape[0], cin, generator=g, dtype=F64, requires_grad=True)
+    inp, out = inp0.clone().requires_grad_(), out0.clone().requires_grad_()
+    ref = reference.continuous_conv(W, f, inp0, out0, 0.7, neighbour_lists(nb), options)
+    torch.testing.assert_close(cconv_apply(W, f, cconv_geometry(inp0, out0, 0.7, nb, options)), ref)
+
+    def fn(W, f, inp, out):
+        return cconv_apply(W, f, cconv_geometry(inp, out, 0.7, nb, options))
+
+    assert torch.autograd.gradcheck(fn, (W, f, inp, out), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
 def test_gradients_match_autograd_through_reference():
     inp0, out0 = ragged_scene(seed=5, n_inp=20, n_out=10)
     options = ConvOptions()

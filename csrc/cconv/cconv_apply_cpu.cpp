@@ -6,6 +6,10 @@
 // parallel region). Backward: dPatch = gout @ W^T per block gives both the feature
 // gradient (scattered into per-thread buffers) and the corner-weight gradient
 // (dot products); the filter gradient is patch^T @ gout accumulated per thread.
+//
+// With far fewer output than input channels the work is cheaper the other way round
+// ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
+// pairs and taps of coef * G[nbr, tap, :]. The network's last layer (64 -> 3) is such a case.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -160,6 +164,85 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
   if (need_f) gF.copy_(gF_t.sum(0));
 }
 
+// W viewed as [Cin, taps * Cout]
+at::Tensor features_first_filters(const ApplyInputs& in) {
+  return in.W2d.view({in.taps, in.cin, in.cout}).permute({1, 0, 2}).reshape({in.cin, in.taps * in.cout});
+}
+
+template <typename T>
+void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out) {
+  const int64_t TC = in.taps * in.cout, cout = in.cout, C = in.C;
+  const auto G = at::mm(in.feat, features_first_filters(in));
+  const T* g = G.data_ptr<T>();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
+  const T* cw = in.cw.data_ptr<T>();
+  T* o = out.data_ptr<T>();
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    for (int64_t q = b; q < e; ++q) {
+      T* __restrict__ oq = o + q * cout;
+      std::fill(oq, oq + cout, T(0));
+      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+        const T* gi = g + nbr[p] * TC;
+        for (int64_t c = 0; c < C; ++c) {
+          const T w = cw[p * C + c];
+          const T* __restrict__ src = gi + int64_t(cidx[p * C + c]) * cout;
+          for (int64_t k = 0; k < cout; ++k) oq[k] += w * src[k];
+        }
+      }
+    }
+  });
+}
+
+template <typename T>
+void apply_backward_features_first(const ApplyInputs& in, const at::Tensor& gout, bool need_w, bool need_f,
+                                   bool need_cw, at::Tensor& gW, at::Tensor& gF, at::Tensor& gCW) {
+  const int64_t TC = in.taps * in.cout, cout = in.cout, C = in.C;
+  const int nthreads = std::max(1, at::get_num_threads());
+  const auto Wp = features_first_filters(in);
+  const at::Tensor G = need_cw ? at::mm(in.feat, Wp) : at::Tensor();
+  const bool need_dG = need_w || need_f;
+  at::Tensor dG_t = need_dG ? at::zeros({nthreads, in.feat.size(0), TC}, in.W2d.options()) : at::Tensor();
+  const T* g = need_cw ? G.data_ptr<T>() : nullptr;
+  const T* go = gout.data_ptr<T>();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
+  const T* cw = in.cw.data_ptr<T>();
+  T* gcw = need_cw ? gCW.data_ptr<T>() : nullptr;
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    T* dG = need_dG ? dG_t.select(0, at::get_thread_num()).data_ptr<T>() : nullptr;
+    for (int64_t q = b; q < e; ++q) {
+      const T* __restrict__ gq = go + q * cout;
+      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+        for (int64_t c = 0; c < C; ++c) {
+          const int64_t off = nbr[p] * TC + int64_t(cidx[p * C + c]) * cout;
+          if (need_cw) {
+            T s = T(0);
+            for (int64_t k = 0; k < cout; ++k) s += g[off + k] * gq[k];
+            gcw[p * C + c] = s;
+          }
+          if (need_dG) {
+            const T w = cw[p * C + c];
+            T* __restrict__ d = dG + off;
+            for (int64_t k = 0; k < cout; ++k) d[k] += w * gq[k];
+          }
+        }
+      }
+    }
+  });
+  if (!need_dG) return;
+  const auto dG = dG_t.sum(0);
+  if (need_f) gF.copy_(at::mm(dG, Wp.t()));
+  if (need_w)
+    gW.copy_(at::mm(in.feat.t(), dG).view({in.cin, in.taps, in.cout}).permute({1, 0, 2}).reshape(gW.sizes()));
+}
+
+// Measured at 8k particles: features first wins for 64 -> 3, loses for 96 -> 64 (the
+// gather then reads a [Nin, taps*Cout] array far larger than cache).
+bool features_first(const ApplyInputs& in) { return 4 * in.cout <= in.cin; }
+
 at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                            const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
                            const at::Tensor& neighbors_row_splits) {
@@ -167,7 +250,10 @@ at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_feat
                               neighbors_row_splits);
   auto out = at::empty({in.num_out, in.cout}, filters.options());
   if (in.num_out == 0) return out;
-  AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply", [&] { apply_forward<scalar_t>(in, out); });
+  AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply", [&] {
+    if (features_first(in)) apply_forward_features_first<scalar_t>(in, out);
+    else apply_forward<scalar_t>(in, out);
+  });
   return out;
 }
 
@@ -185,7 +271,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
   auto gCW = output_mask[2] ? at::zeros_like(corner_weight) : at::Tensor();
   if (in.num_out > 0)
     AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply_backward", [&] {
-      apply_backward<scalar_t>(in, gout, output_mask[0], output_mask[1], output_mask[2], gW, gF, gCW);
+      auto kernel = features_first(in) ? apply_backward_features_first<scalar_t> : apply_backward<scalar_t>;
+      kernel(in, gout, output_mask[0], output_mask[1], output_mask[2], gW, gF, gCW);
     });
   return {gW, gF, gCW};
 }

@@ -8,8 +8,8 @@
 //
 // Method: points are counting-sorted into a uniform grid of cells of edge >= radius
 // (dense cell table when the box is small enough, else sorted keys and binary
-// search), so a query reads 9 runs of 3 consecutive cells (x fastest). A counting
-// pass gives the CSR row splits, a second pass writes the lists. Each row is
+// search), so a query reads 9 runs of 3 consecutive cells (x fastest). One pass over
+// the candidates keeps each chunk's hits; the CSR lists are copied in after. Each row is
 // computed independently, so the result does not depend on the thread count; a
 // row is ordered by cell, then by point index.
 #pragma once

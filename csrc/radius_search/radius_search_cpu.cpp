@@ -12,6 +12,9 @@ namespace lfcc {
 namespace {
 
 constexpr int64_t kMaxCellsPerAxis = int64_t(1) << 20;
+// Cells of edge radius / kReach; a query scans (2 kReach + 1)^3 cells. kReach = 2
+// (125 smaller cells) measured no faster than 27 cells of edge radius here.
+constexpr int64_t kReach = 1;
 
 template <typename T>
 class CellGrid {
@@ -30,7 +33,7 @@ class CellGrid {
     double span = 0;
     for (int a = 0; a < 3; ++a) span = std::max(span, hi[a] - lo[a]);
     // cells no smaller than the radius, and few enough per axis for 64-bit keys
-    cell_ = std::max(radius, span / double(kMaxCellsPerAxis - 2));
+    cell_ = std::max(radius / double(kReach), span / double(kMaxCellsPerAxis - 2 * kReach));
     if (!(cell_ > 0)) cell_ = 1;
     int64_t ncells = 1;
     for (int a = 0; a < 3; ++a) {
@@ -60,21 +63,21 @@ class CellGrid {
       for (int a = 0; a < 3; ++a) sorted_pts_[3 * i + a] = pts[order_[i] * 3 + a];
   }
 
-  // Calls fn(sorted_position, original_index) for every point in the 27 cells
-  // around q.
+  // Calls fn(sorted_position, original_index) for every point in the cells that
+  // can hold points within the radius of q.
   template <typename Fn>
   inline void for_each_candidate(const T* q, Fn&& fn) const {
     if (n_points_ == 0) return;
     int64_t c[3];
     for (int a = 0; a < 3; ++a) {
       const double f = std::floor((double(q[a]) - origin_[a]) / cell_);
-      c[a] = int64_t(std::min(std::max(f, -2.0), double(dims_[a] + 1)));
+      c[a] = int64_t(std::min(std::max(f, -double(kReach + 1)), double(dims_[a] + kReach)));
     }
-    const int64_t x0 = std::max<int64_t>(c[0] - 1, 0), x1 = std::min<int64_t>(c[0] + 1, dims_[0] - 1);
+    const int64_t x0 = std::max<int64_t>(c[0] - kReach, 0), x1 = std::min<int64_t>(c[0] + kReach, dims_[0] - 1);
     if (x0 > x1) return;
-    for (int64_t z = c[2] - 1; z <= c[2] + 1; ++z) {
+    for (int64_t z = c[2] - kReach; z <= c[2] + kReach; ++z) {
       if (z < 0 || z >= dims_[2]) continue;
-      for (int64_t y = c[1] - 1; y <= c[1] + 1; ++y) {
+      for (int64_t y = c[1] - kReach; y <= c[1] + kReach; ++y) {
         if (y < 0 || y >= dims_[1]) continue;
         const int64_t base = (z * dims_[1] + y) * dims_[0];
         int64_t b, e;
@@ -128,13 +131,26 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
       emit(idx, d2);
     });
   };
+  // One pass over the candidates: each chunk of queries keeps its hits, then copies
+  // them to their CSR place once the row splits are known.
   int64_t* rs = row_splits.data_ptr<int64_t>();
   rs[0] = 0;
-  at::parallel_for(0, m, 64, [&](int64_t b, int64_t e) {
-    for (int64_t qi = b; qi < e; ++qi) {
-      int64_t count = 0;
-      visit(qi, [&](int64_t, T) { ++count; });
-      rs[qi + 1] = count;
+  const int64_t grain = 256;
+  const int64_t nchunks = (m + grain - 1) / grain;
+  std::vector<std::vector<int64_t>> chunk_idx(nchunks);
+  std::vector<std::vector<T>> chunk_d2(nchunks);
+  at::parallel_for(0, nchunks, 1, [&](int64_t cb, int64_t ce) {
+    for (int64_t c = cb; c < ce; ++c) {
+      auto& idx = chunk_idx[c];
+      auto& d2s = chunk_d2[c];
+      for (int64_t qi = c * grain; qi < std::min(m, (c + 1) * grain); ++qi) {
+        const size_t before = idx.size();
+        visit(qi, [&](int64_t i, T d2) {
+          idx.push_back(i);
+          d2s.push_back(d2);
+        });
+        rs[qi + 1] = int64_t(idx.size() - before);
+      }
     }
   });
   for (int64_t qi = 0; qi < m; ++qi) rs[qi + 1] += rs[qi];
@@ -142,14 +158,11 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
   sqdist.resize_({rs[m]});
   int64_t* out_idx = indices.data_ptr<int64_t>();
   T* out_d2 = sqdist.data_ptr<T>();
-  at::parallel_for(0, m, 64, [&](int64_t b, int64_t e) {
-    for (int64_t qi = b; qi < e; ++qi) {
-      int64_t k = rs[qi];
-      visit(qi, [&](int64_t idx, T d2) {
-        out_idx[k] = idx;
-        out_d2[k] = d2;
-        ++k;
-      });
+  at::parallel_for(0, nchunks, 1, [&](int64_t cb, int64_t ce) {
+    for (int64_t c = cb; c < ce; ++c) {
+      const int64_t start = rs[c * grain];
+      std::copy(chunk_idx[c].begin(), chunk_idx[c].end(), out_idx + start);
+      std::copy(chunk_d2[c].begin(), chunk_d2[c].end(), out_d2 + start);
     }
   });
 }

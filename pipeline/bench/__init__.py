@@ -1,0 +1,1 @@
+"""Side-by-side timings (lfcc bench): medians over repeats, ratios in one run."""
