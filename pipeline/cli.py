@@ -18,11 +18,11 @@ class Stage:
 
 
 STAGES: dict[str, Stage] = {
-    "data": Stage("data", None, "stages 1-3 as one tracked pipeline: scenes -> ground truth -> zarr store "
+    "data": Stage("data", "pipeline.data:run", "stages 1-3 as one tracked pipeline: scenes -> ground truth -> zarr store "
                   "(`lfcc data verify` checks a store)", 4),
-    "scenes": Stage("data", None, "stage 1: sample scene specs (JSON) over the 10 containers", 4),
-    "groundtruth": Stage("data", None, "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene", 4),
-    "shard": Stage("data", None, "stage 3: write finished scenes into the versioned zarr store", 4),
+    "scenes": Stage("data", "pipeline.scenes.stage:run", "stage 1: sample scene specs (JSON) over the 10 containers", 4),
+    "groundtruth": Stage("data", "pipeline.groundtruth.stage:run", "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene", 4),
+    "shard": Stage("data", "pipeline.store.stage:run", "stage 3: write finished scenes into the versioned zarr store", 4),
     "train": Stage("train", None, "stage 4: train the network (or an ablation / baseline) on the store", 5),
     "eval": Stage("eval", None, "stage 5: Table 1/2 metrics, rollouts and timing for a trained model", 6),
     "report": Stage("report", None, "tables (Markdown, LaTeX) and the accuracy-cost plot from tracked runs", 6),
@@ -31,7 +31,7 @@ STAGES: dict[str, Stage] = {
     "bench": Stage("bench", "pipeline.bench.ops:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
     "demo": Stage("demo", None, "the whole pipeline on the small demo preset (what `make demo` runs)", 2),
 }
-SUBCOMMANDS = {("data", "verify"): Stage("data", None, "check a store", 4)}
+SUBCOMMANDS = {("data", "verify"): Stage("data", "pipeline.store.stage:verify", "check a store")}
 
 
 def _usage() -> str:

@@ -13,7 +13,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-CONTAINERS = ("box", "box_tall", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
+CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
               "ramp_step", "cylinder")
 SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
 BOUNDARY_METHODS = ("akinci_2012", "koschier_2017", "bender_2019", "nogina_sellan_2026")
@@ -47,6 +47,7 @@ def _range(key: str, pair: list, low: float | None = None) -> None:
 class PathsConfig:
     root: str = "${oc.env:LFCC_ROOT,./lfcc-out}"
     scenes: str = "${.root}/scenes"
+    groundtruth: str = "${.root}/groundtruth"
     dataset: str = "${.root}/dataset"
     checkpoints: str = "${.root}/checkpoints"
     eval: str = "${.root}/eval"
@@ -166,6 +167,7 @@ class SolverConfig:
     max_iterations: int = 100
     max_iterations_v: int = 100
     boundary: str = "nogina_sellan_2026"
+    map_resolution: list[int] = field(default_factory=lambda: [20, 40, 20])  # boundary map cells (x, y, z)
     threads: int = 1  # bit-reproducible only with 1
     timeout_s: float = 1800.0
 
@@ -177,6 +179,8 @@ class SolverConfig:
         _positive("solver.max_iterations", self.max_iterations)
         _positive("solver.max_iterations_v", self.max_iterations_v)
         _positive("solver.threads", self.threads)
+        if len(self.map_resolution) != 3 or min(self.map_resolution) < 4:
+            raise ConfigError(f"solver.map_resolution={self.map_resolution} must be three ints >= 4")
 
 
 @dataclass
@@ -194,6 +198,9 @@ class DatasetConfig:
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)
     workers: int = 1  # scenes simulated at once, each in its own process
+    # this job runs the scenes with index % parts == part (multirun: dataset.part=0,1,2 dataset.parts=3)
+    part: int = 0
+    parts: int = 1
 
     def __post_init__(self) -> None:
         for key in ("num_train", "num_valid", "num_test"):
@@ -204,6 +211,9 @@ class DatasetConfig:
         _positive("dataset.fps", self.fps)
         _positive("dataset.frames_per_chunk", self.frames_per_chunk)
         _positive("dataset.workers", self.workers)
+        _positive("dataset.parts", self.parts)
+        if not 0 <= self.part < self.parts:
+            raise ConfigError(f"dataset.part={self.part} must be in [0, dataset.parts={self.parts})")
 
 
 @dataclass

@@ -13,6 +13,7 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 class Paths:
     root: Path
     scenes: Path
+    groundtruth: Path
     dataset: Path
     checkpoints: Path
     eval: Path
@@ -25,7 +26,7 @@ class Paths:
         return cls(**{k: Path(getattr(paths_cfg, k)).expanduser().absolute() for k in cls.__dataclass_fields__})
 
     def ensure(self) -> "Paths":
-        for p in (self.root, self.scenes, self.dataset, self.checkpoints, self.eval, self.reports, self.mlruns):
+        for p in (self.root, self.scenes, self.groundtruth, self.dataset, self.checkpoints, self.eval, self.reports, self.mlruns):
             p.mkdir(parents=True, exist_ok=True)
         return self
 

@@ -11,3 +11,5 @@ store: ${paths.dataset}/${.name}-v${.version}.zarr
 frames_per_chunk: 16
 viscosity_sweep: []
 workers: 2
+part: 0
+parts: 1

@@ -1,5 +1,5 @@
 # The distribution scenes are sampled from (NOTES §5). Effects absent (null) are off.
-containers: [box, box_tall, slanted_x, slanted_diagonal, curved_valley, bowl, bumpy, waves, ramp_step, cylinder]
+containers: [box, box_small, slanted_x, slanted_diagonal, curved_valley, bowl, bumpy, waves, ramp_step, cylinder]
 shapes: [cube, sphere, torus, cone, cylinder]
 obj_files: []
 bodies: [1, 3]

@@ -9,5 +9,6 @@ max_error_v: 0.1
 max_iterations: 100
 max_iterations_v: 100
 boundary: nogina_sellan_2026
+map_resolution: [20, 40, 20]
 threads: 1
 timeout_s: 1800.0

@@ -1,0 +1,189 @@
+"""SPlisHSPlasH 2.19 (pysplishsplash): the only module that knows the solver's quirks (NOTES §7).
+
+- `import pysplishsplash` segfaults unless libGLdispatch is loaded first, globally.
+- It finds resources through /proc/self/exe: the venv must be made with --copies, and
+  outputDir is always given.
+- Particles are z-sorted every 500 steps: frames are reordered by particle id.
+- Frames land on the first step after each frame time unless the step is clipped to
+  hit it: both the time step and the CFL bounds are set before each step.
+- Fluid blocks are the only way to create particles without files; bodies of any
+  shape are written into the particle buffers after set-up, with the particle count
+  made exact by the block sizes.
+- Bad input kills the process: callers validate first and run this in a worker process.
+"""
+from __future__ import annotations
+
+import ctypes
+import glob
+import math
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pipeline.groundtruth import effects as fx
+
+BOUNDARY_METHODS = {"akinci_2012": 0, "koschier_2017": 1, "bender_2019": 2, "nogina_sellan_2026": 3}
+EFFECT_GETTERS = {"viscosity": "getViscosityMethod", "surface_tension": "getSurfaceTensionMethod",
+                  "vorticity": "getVorticityMethod", "drag": "getDragMethod"}
+FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
+TIME_TOLERANCE = 1e-5  # the solver's clock is float32
+
+
+def import_solver():
+    """pysplishsplash, with libGLdispatch loaded globally first (else the import segfaults)."""
+    try:
+        ctypes.CDLL("libGLdispatch.so.0", mode=ctypes.RTLD_GLOBAL)
+    except OSError:
+        import importlib.util
+
+        spec = importlib.util.find_spec("pysplishsplash")
+        bundled = glob.glob(str(Path(spec.origin).parent / "pysplishsplash.libs" / "libGLdispatch*")) if spec else []
+        if not bundled:
+            raise RuntimeError("libGLdispatch.so.0 not found: install libglvnd (Debian: libglvnd0) or "
+                               "reinstall pysplishsplash") from None
+        ctypes.CDLL(bundled[0], mode=ctypes.RTLD_GLOBAL)
+    import pysplishsplash
+
+    return pysplishsplash
+
+
+def block_dims(n: int) -> list[tuple[int, int, int]]:
+    """Lattice blocks (particles per axis, each >= 2: SPlisHSPlasH leaves a block one
+    particle thick empty) holding exactly n particles: a cube, then at most one each of
+    3x3xb, 2x3xc and 2x2xa."""
+    def slab(k: int, per: int, dims) -> list:
+        return [(*dims, k // per)] if k else []
+
+    for s in range(max(2, int(round(n ** (1 / 3)))), 1, -1):
+        rest = n - s ** 3
+        if rest < 0:
+            continue
+        for b in [0, *range(2, rest // 9 + 1)]:
+            for c in [0, *range(2, (rest - 9 * b) // 6 + 1)]:
+                a4 = rest - 9 * b - 6 * c
+                if a4 == 0 or (a4 % 4 == 0 and a4 >= 8):
+                    return [(s, s, s)] + slab(9 * b, 9, (3, 3)) + slab(6 * c, 6, (2, 3)) + slab(a4, 4, (2, 2))
+    raise ValueError(f"{n} fluid particles cannot be laid out in solver blocks; a scene needs at least 8")
+
+
+def _fluid_blocks(n: int, radius: float) -> list[dict]:
+    """Blocks whose lattices hold exactly n particles (SPlisHSPlasH fits round(size / 2r) - 1 per axis)."""
+    d = 2 * radius
+    blocks, y = [], FAR_AWAY
+    for dims in block_dims(n):
+        size = [(k + 1) * d for k in dims]
+        blocks.append({"denseMode": 0, "start": [FAR_AWAY, y, FAR_AWAY],
+                       "end": [FAR_AWAY + size[0], y + size[1], FAR_AWAY + size[2]],
+                       "translation": [0, 0, 0], "scale": [1, 1, 1], "initialVelocity": [0, 0, 0], "id": "Fluid"})
+        y += size[1] + 10 * d
+    return blocks
+
+
+def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
+    fixed = solver_cfg.time_step == "fixed"
+    return {
+        "Configuration": {
+            "particleRadius": spec.particle_radius, "simulationMethod": 4,
+            "boundaryHandlingMethod": BOUNDARY_METHODS[solver_cfg.boundary],
+            "cflMethod": 0 if fixed else 1, "cflFactor": solver_cfg.cfl_factor,
+            "cflMaxTimeStepSize": solver_cfg.dt if fixed else solver_cfg.cfl_max_dt,
+            "timeStepSize": solver_cfg.dt, "stopAt": stop_time(spec),
+            "gravitation": [0, -9.81, 0], "enableVTKExport": False, "enablePartioExport": False,
+            "enableRigidBodyExport": False, "enableStateExport": False,
+        },
+        "Simulation": {"maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,
+                       "maxIterations": solver_cfg.max_iterations, "maxIterationsV": solver_cfg.max_iterations_v,
+                       "enableDivergenceSolver": True},
+        "RigidBodies": [{"geometryFile": str(mesh_file), "translation": [0, 0, 0], "scale": [1, 1, 1],
+                         "isDynamic": False, "isWall": True, "mapInvert": True, "mapThickness": 0.0,
+                         "mapResolution": list(solver_cfg.map_resolution)}],
+        "Materials": [fx.material(spec.effects, spec.density)],
+        "FluidBlocks": _fluid_blocks(n_particles, spec.particle_radius),
+    }
+
+
+def stop_time(spec) -> float:
+    """Half a frame past the last frame: the last frame time itself is always reached."""
+    return spec.duration + 0.5 / spec.fps
+
+
+class Simulation:
+    """One scene in this process: set up, write the initial state, step to exact frame times."""
+
+    def __init__(self, scene_file: Path, output_dir: Path, stop_at: float, fixed_dt: float | None):
+        self.sph = import_solver()
+        self.base = self.sph.Exec.SimulatorBase()
+        output_dir.mkdir(parents=True, exist_ok=True)
+        self.base.init(sceneFile=str(scene_file), useGui=False, useCache=False, outputDir=str(output_dir),
+                       initialPause=False, stopAt=stop_at)
+        self.base.initSimulation()
+        self.sim = self.sph.Simulation.getCurrent()
+        self.tm = self.sph.TimeManager.getCurrent()
+        self.fm = self.sim.getFluidModel(0)
+        self.fixed_dt = fixed_dt
+        self.cfl_max = self.sim.getValueFloat(self.sim.CFL_MAX_TIMESTEPSIZE)
+        self.cfl_min = self.sim.getValueFloat(self.sim.CFL_MIN_TIMESTEPSIZE)
+
+    def active_methods(self) -> dict[str, int]:
+        return {name: int(getattr(self.fm, getter)()) for name, getter in EFFECT_GETTERS.items()}
+
+    def _buffer(self, name: str) -> np.ndarray:
+        return np.asarray(self.fm.getFieldBuffer(name))
+
+    def set_state(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        n = self.fm.numActiveParticles()
+        if n != len(pos):
+            raise RuntimeError(f"solver created {n} particles, the scene has {len(pos)}")
+        ids = self._buffer("id")[:n]
+        self._buffer("position")[:n] = pos[ids]
+        self._buffer("velocity")[:n] = vel[ids]
+
+    def state(self) -> dict[str, np.ndarray]:
+        n = self.fm.numActiveParticles()
+        order = np.argsort(self._buffer("id")[:n], kind="stable")
+        return {k: self._buffer(k)[:n][order].copy() for k in ("position", "velocity", "density")}
+
+    def run(self, frame_times: np.ndarray, on_frame: Callable[[int, dict], None]) -> None:
+        """Calls on_frame(k, state) at every frame time (frame 0 before the first step)."""
+        on_frame(0, self.state())
+        nxt = 1
+
+        def after_step():
+            nonlocal nxt
+            if nxt >= len(frame_times):
+                return
+            t = self.tm.getTime()
+            if t >= frame_times[nxt] - TIME_TOLERANCE:
+                self.tm.setTime(float(frame_times[nxt]))  # no drift of the float32 clock
+                on_frame(nxt, self.state())
+                nxt += 1
+                t = self.tm.getTime()
+            if nxt < len(frame_times):
+                self._clip_step(frame_times[nxt] - t)
+
+        self._clip_step(frame_times[1] - self.tm.getTime() if len(frame_times) > 1 else 1.0)
+        self.base.setTimeStepCB(after_step)
+        self.base.runSimulation()
+        if nxt < len(frame_times):
+            raise RuntimeError(f"the solver stopped after {nxt} of {len(frame_times)} frames")
+
+    def _clip_step(self, remaining: float) -> None:
+        """Make the next step end exactly at the next frame time, never past it."""
+        remaining = max(float(remaining), 1e-7)
+        if self.fixed_dt is not None:
+            steps = max(1, math.ceil(remaining / self.fixed_dt - 1e-6))
+            self.tm.setTimeStepSize(remaining / steps)
+            return
+        self.sim.setValueFloat(self.sim.CFL_MAX_TIMESTEPSIZE, min(self.cfl_max, remaining))
+        self.sim.setValueFloat(self.sim.CFL_MIN_TIMESTEPSIZE, min(self.cfl_min, remaining))
+        self.tm.setTimeStepSize(min(self.tm.getTimeStepSize(), remaining))
+
+    def close(self) -> None:
+        self.base.cleanup()
+
+
+def solver_threads_env(threads: int) -> dict[str, str]:
+    """The solver follows OMP_NUM_THREADS; it is bit-reproducible only with 1 (NOTES §9)."""
+    return {**os.environ, "OMP_NUM_THREADS": str(threads)}

@@ -1,0 +1,149 @@
+"""`lfcc groundtruth`: run every scene's DFSPH simulation in its own worker process.
+
+A finished scene (result.json matching its spec) is skipped on rerun; a crash, a
+timeout or a non-finite value marks that scene failed with its log and the others
+go on. Exit status 1 when any scene failed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from pipeline import tracking
+from pipeline.groundtruth.splishsplash import solver_threads_env
+from pipeline.paths import Paths, atomic_write_text
+from pipeline.scenes.spec import SceneSpec
+from pipeline.scenes.stage import load_index
+
+STATS = ("particles", "solver_s", "wall_s_per_sim_s", "max_mean_compression", "fraction_outside")
+
+
+def job_dir(cfg, scene_id: str) -> Path:
+    return Paths.from_config(cfg.paths).groundtruth / cfg.dataset.name / scene_id
+
+
+def job_key(spec: SceneSpec, solver: dict) -> str:
+    return hashlib.sha256((spec.to_json() + json.dumps(solver, sort_keys=True)).encode()).hexdigest()[:16]
+
+
+def finished(job: Path, key: str) -> dict | None:
+    try:
+        result = json.loads((job / "result.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return result if result.get("status") == "ok" and result.get("job_key") == key else None
+
+
+def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: float, bar: tqdm) -> dict:
+    """Run one scene's worker; returns its result (status ok or failed, with the log's tail)."""
+    (job / "result.json").unlink(missing_ok=True)
+    spec.save(job / "spec.json")
+    atomic_write_text(job / "solver.json", json.dumps(solver, indent=1))
+    log_path = job / "solver.log"
+    start = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.groundtruth.worker", str(job)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=solver_threads_env(solver["threads"]))
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
+    error = ""
+    with open(log_path, "w") as log:
+        for line in proc.stdout:
+            if line.startswith("LFCC_PROGRESS"):
+                done, total = map(int, line.split()[1:3])
+                bar.total = total
+                bar.n = done
+                bar.refresh()
+                continue
+            if line.startswith("LFCC_ERROR"):
+                error = line[len("LFCC_ERROR "):].strip()
+            log.write(line)
+    code = proc.wait()
+    timer.cancel()
+    elapsed = time.monotonic() - start
+    if code == 0 and (job / "result.json").exists():
+        result = json.loads((job / "result.json").read_text())
+        result["job_key"] = key
+        atomic_write_text(job / "result.json", json.dumps(result, indent=1))
+        return result
+    if not error:
+        error = (f"timed out after {timeout:.0f} s" if elapsed >= timeout else f"solver process exited with {code}"
+                 + (" (killed by a signal: a solver crash)" if code < 0 else ""))
+    tail = log_path.read_text().splitlines()[-15:]
+    result = {"status": "failed", "scene_id": spec.scene_id, "error": error, "log": str(log_path), "log_tail": tail,
+              "job_key": key}
+    atomic_write_text(job / "result.json", json.dumps(result, indent=1))
+    return result
+
+
+def selected_specs(cfg) -> list[SceneSpec]:
+    specs = load_index(cfg)
+    return [s for k, s in enumerate(specs) if k % cfg.dataset.parts == cfg.dataset.part]
+
+
+def run_groundtruth(cfg, tr) -> dict[str, dict]:
+    solver = OmegaConf.to_container(cfg.solver, resolve=True)
+    specs = selected_specs(cfg)
+    results, todo = {}, []
+    for spec in specs:
+        job = job_dir(cfg, spec.scene_id)
+        key = job_key(spec, solver)
+        done = finished(job, key)
+        if done:
+            results[spec.scene_id] = done
+        else:
+            job.mkdir(parents=True, exist_ok=True)
+            todo.append((spec, job, key))
+    overall = tqdm(total=len(specs), initial=len(results), desc="scenes", unit="scene", position=0)
+    slots = list(range(1, cfg.dataset.workers + 1))
+    lock = threading.Lock()
+
+    def one(item):
+        spec, job, key = item
+        with lock:
+            slot = slots.pop(0)
+        bar = tqdm(total=spec.num_frames, desc=spec.scene_id, unit="frame", position=slot, leave=False)
+        try:
+            return run_worker(job, spec, solver, key, cfg.solver.timeout_s, bar)
+        finally:
+            bar.close()
+            with lock:
+                slots.append(slot)
+                overall.update(1)
+
+    with ThreadPoolExecutor(max_workers=cfg.dataset.workers) as pool:
+        for result in pool.map(one, todo):
+            results[result["scene_id"]] = result
+    overall.close()
+    for k, spec in enumerate(specs):
+        r = results[spec.scene_id]
+        if r["status"] == "ok":
+            tr.log_metrics({f"scene_{s}": r[s] for s in STATS}, step=k)
+    failed = {sid: r for sid, r in results.items() if r["status"] != "ok"}
+    tr.log_metrics({"scenes_ok": len(results) - len(failed), "scenes_failed": len(failed)})
+    for sid, r in failed.items():
+        print(f"lfcc groundtruth: scene {sid} FAILED: {r['error']} (log: {r['log']})", file=sys.stderr)
+    return results
+
+
+def execute(cfg) -> dict[str, dict]:
+    with tracking.stage_run(cfg, "groundtruth") as tr:
+        results = run_groundtruth(cfg, tr)
+    failed = [s for s, r in results.items() if r["status"] != "ok"]
+    print(f"lfcc groundtruth: {len(results) - len(failed)} scenes ok, {len(failed)} failed")
+    return results
+
+
+def run(cfg) -> dict[str, dict]:
+    results = execute(cfg)
+    if any(r["status"] != "ok" for r in results.values()):
+        raise SystemExit(1)
+    return results

@@ -1,0 +1,100 @@
+"""One scene in its own process: `python -m pipeline.groundtruth.worker JOB_DIR`.
+
+JOB_DIR holds spec.json and solver.json; the worker writes the solver's scene file,
+the container mesh, the frames (positions, velocities, density, sorted by particle
+id), the network's boundary particles, and result.json last (the completion mark).
+A crash, a non-finite value or a wrong solver set-up ends it with a non-zero status.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.groundtruth import effects as fx
+from pipeline.groundtruth import splishsplash as sph
+from pipeline.paths import atomic_write_text
+from pipeline.scenes import boundary, containers
+from pipeline.scenes.spec import SceneSpec, validate
+
+ARRAYS = ("positions", "velocities", "density", "boundary_points", "boundary_normals")
+
+
+class _Solver:
+    """The solver config as attributes (solver.json holds the resolved SolverConfig)."""
+
+    def __init__(self, d: dict):
+        self.__dict__.update(d)
+
+
+def save_array(path: Path, a: np.ndarray) -> None:
+    tmp = path.with_suffix(".tmp.npy")
+    np.save(tmp, a)
+    tmp.replace(path)
+
+
+def simulate(job: Path) -> dict:
+    spec = SceneSpec.load(job / "spec.json")
+    solver = _Solver(json.loads((job / "solver.json").read_text()))
+    validate(spec)
+    container = containers.get(spec.container)
+    verts, faces = container.mesh()
+    containers.write_obj(job / "container.obj", verts, faces)
+    pos0, vel0 = spec.initial_state()
+    scene = sph.scene_config(spec, solver, job / "container.obj", len(pos0))
+    atomic_write_text(job / "scene.json", json.dumps(scene, indent=1))
+    frames = spec.num_frames
+    times = np.arange(frames) / spec.fps
+    n = len(pos0)
+    out = {k: np.zeros((frames, n, 3), np.float32) for k in ("positions", "velocities")}
+    out["density"] = np.zeros((frames, n), np.float32)
+    sim = sph.Simulation(job / "scene.json", job / "solver-output", sph.stop_time(spec),
+                         solver.dt if solver.time_step == "fixed" else None)
+    active = sim.active_methods()
+    expected = fx.expected_methods(spec.effects)
+    if active != expected:
+        raise RuntimeError(f"the solver runs effect methods {active}, the scene asks for {expected}")
+    sim.set_state(pos0, vel0)
+    start = time.perf_counter()
+
+    def on_frame(k: int, state: dict) -> None:
+        for key, name in (("position", "positions"), ("velocity", "velocities"), ("density", "density")):
+            if not np.isfinite(state[key]).all():
+                raise FloatingPointError(f"non-finite {key} at frame {k} (t = {times[k]:.3f} s)")
+            out[name][k] = state[key]
+        print(f"LFCC_PROGRESS {k + 1} {frames}", flush=True)
+
+    sim.run(times, on_frame)
+    solver_s = time.perf_counter() - start
+    sim.close()
+    out["density"][0] = out["density"][1]  # the solver computes density on its first step
+    points, normals = boundary.sample_surface(verts, faces, spec.particle_radius, spec.seed)
+    out["boundary_points"], out["boundary_normals"] = points, normals
+    for name in ARRAYS:
+        save_array(job / f"{name}.npy", out[name])
+    flat = out["positions"].reshape(-1, 3)
+    outside = ~container.inside(flat, margin=-spec.particle_radius)
+    compression = np.clip(out["density"][1:] / spec.density - 1, 0, None).mean(1)
+    return {"status": "ok", "scene_id": spec.scene_id, "particles": n, "frames": frames,
+            "boundary_particles": len(points), "solver_s": solver_s, "wall_s_per_sim_s": solver_s / spec.duration,
+            "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
+            "fraction_outside": float(outside.mean()), "solver_methods": active,
+            "threads": int(solver.threads)}
+
+
+def main() -> int:
+    job = Path(sys.argv[1])
+    try:
+        result = simulate(job)
+    except Exception as err:  # the parent records the failure with this scene's log
+        print(f"LFCC_ERROR {type(err).__name__}: {err}", flush=True)
+        return 1
+    atomic_write_text(job / "result.json", json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

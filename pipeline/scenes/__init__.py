@@ -1,0 +1,1 @@
+"""Stage 1: containers, fluid shapes, scene specs and their sampling."""

@@ -1,0 +1,94 @@
+"""Fluid body shapes, volume-sampled on a lattice of spacing 2 r (unit size before scaling).
+
+cube (edge 1), sphere (radius 0.5), torus (radii 0.4 / 0.2), cone and cylinder
+(radius 0.5, height 1), all centred at the origin; or a closed OBJ mesh (path).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
+
+
+def _inside_unit(shape: str, p: np.ndarray) -> np.ndarray:
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    if shape == "cube":
+        return np.abs(p).max(1) <= 0.5
+    if shape == "sphere":
+        return (p * p).sum(1) <= 0.25
+    if shape == "torus":
+        return (np.sqrt(x * x + z * z) - 0.4) ** 2 + y * y <= 0.04
+    if shape == "cone":  # apex up
+        return (np.abs(y) <= 0.5) & (np.sqrt(x * x + z * z) <= 0.5 * (0.5 - y))
+    if shape == "cylinder":
+        return (np.abs(y) <= 0.5) & (x * x + z * z <= 0.25)
+    raise ValueError(f"unknown shape {shape!r}; choose one of: {', '.join(SHAPES)} or an OBJ file")
+
+
+def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    verts, faces = [], []
+    for line in Path(path).read_text().splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "v":
+            verts.append([float(v) for v in parts[1:4]])
+        elif parts[0] == "f":
+            idx = [int(v.split("/")[0]) for v in parts[1:]]
+            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+    if not verts or not faces:
+        raise ValueError(f"{path}: no vertices or faces: not a usable OBJ mesh")
+    return np.asarray(verts), np.asarray(faces, dtype=np.int64)
+
+
+def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Ray parity along +x (a slightly tilted ray avoids edge-on hits)."""
+    d = np.array([1.0, 1e-4, 2e-4])
+    tri = verts[faces]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    h = np.cross(d, e2)
+    a = (e1 * h).sum(1)
+    ok = np.abs(a) > 1e-12
+    e1, e2, h, a, t0 = e1[ok], e2[ok], h[ok], a[ok], tri[ok, 0]
+    hits = np.zeros(len(p), dtype=np.int64)
+    for start in range(0, len(p), 2048):
+        s = p[start:start + 2048, None, :] - t0[None]
+        u = (s * h[None]).sum(-1) / a
+        q = np.cross(s, e1[None])
+        v = (q * d).sum(-1) / a
+        t = (q * e2[None]).sum(-1) / a
+        hits[start:start + 2048] = ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)).sum(1)
+    return hits % 2 == 1
+
+
+def unit_extent(shape: str) -> float:
+    """Half-size of the unit shape's bounding box (OBJ meshes: their own)."""
+    if shape in SHAPES:
+        return 0.6 if shape == "torus" else 0.5
+    verts, _ = read_obj(Path(shape))
+    return float(np.abs(verts - verts.mean(0)).max())
+
+
+def sample_body(shape: str, scale: float, rotation: np.ndarray, spacing: float) -> np.ndarray:
+    """Lattice points inside the scaled, rotated shape, relative to its centre."""
+    reach = unit_extent(shape) * scale * 1.75
+    g = np.arange(-reach, reach + 1e-9, spacing)
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    local = grid @ rotation / scale  # rotation^T applied to row vectors: world -> body frame
+    if shape in SHAPES:
+        inside = _inside_unit(shape, local)
+    else:
+        verts, faces = read_obj(Path(shape))
+        inside = _inside_mesh(verts - verts.mean(0), faces, local)
+    return grid[inside]
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])

@@ -1,0 +1,1 @@
+"""Stage 3: the versioned zarr store, its verification, the training dataset, HDF5 interchange."""

@@ -1,0 +1,81 @@
+"""`lfcc shard` (ground truth -> zarr store) and `lfcc data verify`."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import tracking
+from pipeline.groundtruth.stage import job_dir
+from pipeline.scenes.stage import load_index
+from pipeline.store.verify import verify_store
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
+from pipeline.versions import versions
+
+
+def _result(job: Path) -> dict | None:
+    try:
+        return json.loads((job / "result.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def shard(cfg, tr) -> Store:
+    d = cfg.dataset
+    store = Store(d.store).create(d.name, d.version)
+    written = 0
+    for spec in load_index(cfg):
+        job = job_dir(cfg, spec.scene_id)
+        result = _result(job)
+        entry = store.manifest()["scenes"].get(spec.scene_id, {})
+        if result and result["status"] == "ok":
+            if store.is_complete(spec.scene_id) and entry.get("job_key") == result.get("job_key"):
+                continue  # finished on an earlier run
+            arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
+            solver = json.loads((job / "solver.json").read_text())
+            attrs = {"spec": json.loads(spec.to_json()), "solver": solver,
+                     "solver_scene": json.loads((job / "scene.json").read_text()),
+                     "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
+                     "solver_threads": solver["threads"], "fps": spec.fps}
+            store.write_scene(spec.scene_id, spec.split, arrays, attrs, d.frames_per_chunk)
+            store.set_status(spec.scene_id, {**store.manifest()["scenes"][spec.scene_id],
+                                             "job_key": result.get("job_key")})
+            written += 1
+        elif not store.is_complete(spec.scene_id):
+            status = "failed" if result else "missing"
+            error = result.get("error") if result else "no ground truth: run `lfcc groundtruth`"
+            store.set_status(spec.scene_id, {"split": spec.split, "status": status, "error": error})
+    m = store.manifest()["scenes"]
+    tr.log_metrics({"scenes_written": written, "scenes_complete": sum(e["status"] == "complete" for e in m.values()),
+                    "scenes_incomplete": sum(e["status"] != "complete" for e in m.values())})
+    tr.log_artifact(store.manifest_path)
+    print(f"lfcc shard: {written} scenes written, store {store.path}")
+    return store
+
+
+def execute(cfg) -> Store:
+    with tracking.stage_run(cfg, "shard") as tr:
+        return shard(cfg, tr)
+
+
+def run(cfg) -> Store:
+    store = execute(cfg)
+    if any(e["status"] != "complete" for e in store.manifest()["scenes"].values()):
+        raise SystemExit(1)
+    return store
+
+
+def verify(cfg) -> list[str]:
+    """Print every problem of the configured store; exit 1 if there are any."""
+    with tracking.stage_run(cfg, "verify") as tr:
+        store = Store(cfg.dataset.store)
+        problems, checked = verify_store(store)
+        tr.log_metrics({"scenes_checked": checked, "problems": len(problems)})
+    for p in problems:
+        print(f"lfcc data verify: {p}", file=sys.stderr)
+    print(f"lfcc data verify: {store.path}: {checked} scenes checked, {len(problems)} problems")
+    if problems:
+        raise SystemExit(1)
+    return problems

@@ -1,0 +1,77 @@
+"""`lfcc data verify`: check a store and name every problem found."""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.scenes import containers
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, checksum
+
+MAX_OUTSIDE = 0.01  # fraction of particles allowed outside the container (solver leakage)
+
+
+def verify_scene(store: Store, scene_id: str, entry: dict) -> list[str]:
+    problems = []
+    where = f"scene {scene_id}"
+    try:
+        group = store.open_scene(scene_id)
+        attrs = dict(group.attrs)
+    except Exception as err:  # noqa: BLE001 (any unreadable metadata is a finding)
+        return [f"{where}: unreadable group: {err}"]
+    data = {}
+    for name in TRAJECTORIES + STATIC:
+        try:
+            data[name] = group[name][...]
+        except Exception as err:  # noqa: BLE001 (a corrupted chunk fails to decode)
+            problems.append(f"{where}: array {name!r} cannot be read (corrupted chunk or missing file): {err}")
+            continue
+        if checksum(data[name]) != attrs.get("checksums", {}).get(name):
+            problems.append(f"{where}: array {name!r} does not match its checksum: the data changed after writing")
+        if not np.isfinite(data[name]).all():
+            problems.append(f"{where}: array {name!r} has non-finite values")
+    if problems:
+        return problems
+    F, N = entry.get("frames"), entry.get("particles")
+    spec = attrs.get("spec", {})
+    expected = {"positions": (F, N, 3), "velocities": (F, N, 3), "density": (F, N)}
+    for name, shape in expected.items():
+        if data[name].shape != shape:
+            problems.append(f"{where}: {name} has shape {data[name].shape}, the manifest says {shape}")
+    if spec and F != int(round(spec["duration"] * spec["fps"])) + 1:
+        problems.append(f"{where}: {F} frames, but {spec['duration']} s at {spec['fps']} Hz needs "
+                        f"{int(round(spec['duration'] * spec['fps'])) + 1}")
+    if data["boundary_points"].shape != data["boundary_normals"].shape:
+        problems.append(f"{where}: boundary points and normals differ in shape")
+    if spec:
+        c = containers.get(spec["container"])
+        r = spec["particle_radius"]
+        out = (~c.inside(data["positions"].reshape(-1, 3), margin=-2 * r)).reshape(data["positions"].shape[:2])
+        worst = float(out.mean(1).max())
+        if worst > MAX_OUTSIDE:
+            problems.append(f"{where}: up to {100 * worst:.1f} % of the particles lie outside container "
+                            f"{spec['container']!r} (allowed {100 * MAX_OUTSIDE:.0f} %)")
+    return problems
+
+
+def verify_store(store: Store) -> tuple[list[str], int]:
+    """(problems, number of complete scenes checked)."""
+    try:
+        manifest = store.manifest()
+    except StoreError as err:
+        return [str(err)], 0
+    problems, checked = [], 0
+    for scene_id, entry in sorted(manifest["scenes"].items()):
+        if entry.get("status") != "complete":
+            problems.append(f"scene {scene_id}: {entry.get('status')}: {entry.get('error', 'not in the store')}")
+            continue
+        checked += 1
+        if not store.scene_dir(scene_id).exists():
+            problems.append(f"scene {scene_id}: listed complete in the manifest but missing on disk")
+            continue
+        problems += verify_scene(store, scene_id, entry)
+    on_disk = {p.name for p in (store.path / "scenes").iterdir() if p.is_dir()} if (store.path / "scenes").exists() \
+        else set()
+    for extra in sorted(on_disk - set(manifest["scenes"])):
+        problems.append(f"scene {extra}: on disk but not in the manifest")
+    if not manifest["scenes"]:
+        problems.append(f"{store.path}: the manifest lists no scenes")
+    return problems, checked
