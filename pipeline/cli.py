@@ -19,7 +19,7 @@ class Stage:
 
 STAGES: dict[str, Stage] = {
     "data": Stage("data", "pipeline.data:run", "stages 1-3 as one tracked pipeline: scenes -> ground truth -> zarr store "
-                  "(`lfcc data verify` checks a store)", 4),
+                  "(`lfcc data verify|export|import`: check a store, HDF5 interchange)", 4),
     "scenes": Stage("data", "pipeline.scenes.stage:run", "stage 1: sample scene specs (JSON) over the 10 containers", 4),
     "groundtruth": Stage("data", "pipeline.groundtruth.stage:run", "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene", 4),
     "shard": Stage("data", "pipeline.store.stage:run", "stage 3: write finished scenes into the versioned zarr store", 4),
@@ -31,7 +31,11 @@ STAGES: dict[str, Stage] = {
     "bench": Stage("bench", "pipeline.bench.ops:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
     "demo": Stage("demo", None, "the whole pipeline on the small demo preset (what `make demo` runs)", 2),
 }
-SUBCOMMANDS = {("data", "verify"): Stage("data", "pipeline.store.stage:verify", "check a store")}
+SUBCOMMANDS = {
+    ("data", "verify"): Stage("data", "pipeline.store.stage:verify", "check a store"),
+    ("data", "export"): Stage("data", "pipeline.store.stage:export", "store -> LagrangeBench-style HDF5"),
+    ("data", "import"): Stage("data", "pipeline.store.stage:import_", "LagrangeBench-style HDF5 -> store"),
+}
 
 
 def _usage() -> str:

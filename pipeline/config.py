@@ -194,6 +194,7 @@ class DatasetConfig:
     duration: float = 4.0  # simulated seconds per scene
     fps: int = 50
     store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
+    interchange: str = "${paths.root}/interchange/${.name}"  # LagrangeBench-style HDF5 (data export / import)
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)

@@ -8,6 +8,7 @@ num_test: 4
 duration: 4.0
 fps: 50
 store: ${paths.dataset}/${.name}-v${.version}.zarr
+interchange: ${paths.root}/interchange/${.name}
 frames_per_chunk: 16
 viscosity_sweep: []
 workers: 2

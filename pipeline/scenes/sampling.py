@@ -30,8 +30,11 @@ def place_body(local: np.ndarray, container: containers.Container, occupied: np.
     lo, hi = container.bounds()
     half = np.abs(local).max(0) + radius
     cell = 2 * radius
+    low, high = lo[[0, 2]] + half[[0, 2]], hi[[0, 2]] - half[[0, 2]]
+    if (low > high).any():
+        return None  # wider than the container
     for _ in range(PLACEMENT_TRIES):
-        x, z = rng.uniform(lo[[0, 2]] + half[[0, 2]], hi[[0, 2]] - half[[0, 2]])
+        x, z = rng.uniform(low, high)
         for y in np.arange(lo[1] + half[1], hi[1] - half[1], cell):
             pts = local + np.array([x, y, z])
             if not container.inside(pts, margin=radius).all():

@@ -67,6 +67,32 @@ def run(cfg) -> Store:
     return store
 
 
+def export(cfg) -> list[Path]:
+    from pipeline.store import interchange
+
+    with tracking.stage_run(cfg, "export") as tr:
+        files = interchange.export_h5(Store(cfg.dataset.store), Path(cfg.dataset.interchange))
+        tr.log_metrics({"files": len(files)})
+    print(f"lfcc data export: {', '.join(map(str, files)) or 'nothing to export'}")
+    return files
+
+
+def import_(cfg) -> Store:
+    from pipeline.store import interchange
+
+    src = Path(cfg.dataset.interchange)
+    if not src.is_dir():
+        print(f"lfcc data import: {src} does not exist: set dataset.interchange=<folder with train.h5 ...>",
+              file=sys.stderr)
+        raise SystemExit(2)
+    with tracking.stage_run(cfg, "import") as tr:
+        store = Store(cfg.dataset.store).create(cfg.dataset.name, cfg.dataset.version)
+        count = interchange.import_h5(src, store, cfg.dataset.frames_per_chunk)
+        tr.log_metrics({"scenes_imported": count})
+    print(f"lfcc data import: {count} trajectories from {src} into {store.path}")
+    return store
+
+
 def verify(cfg) -> list[str]:
     """Print every problem of the configured store; exit 1 if there are any."""
     with tracking.stage_run(cfg, "verify") as tr:

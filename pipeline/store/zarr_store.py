@@ -118,6 +118,10 @@ class Store:
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
+        try:
+            self.staging.rmdir()
+        except OSError:  # another scene is being staged
+            pass
         self.set_status(scene_id, {"split": split, "status": "complete", "frames": int(arrays["positions"].shape[0]),
                                    "particles": int(arrays["positions"].shape[1]),
                                    "boundary_particles": int(arrays["boundary_points"].shape[0])})

@@ -1,0 +1,95 @@
+"""Training windows from the store: frames (n, n+1, n+2) of one scene plus its boundary.
+
+An IterableDataset, safe with DataLoader workers: each worker opens the store itself,
+takes every num_workers-th window, reads them in scene order (chunk-friendly) into a
+shuffle buffer, and yields from it at random. Samples are rotated about y by a
+random angle (positions, velocities, boundary points and normals alike).
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.store.zarr_store import Store
+
+
+@dataclass
+class Window:
+    scene_id: str
+    frame: int  # n: the window is frames n, n+1, n+2
+
+
+def rotation_y(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=np.float32)
+
+
+class WindowDataset(torch.utils.data.IterableDataset):
+    def __init__(self, store_path, split: str, window: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
+                 seed: int = 0, frame_stride: int = 1):
+        self.store_path, self.split, self.window = str(store_path), split, window
+        self.rotate, self.shuffle_buffer, self.seed, self.frame_stride = rotate, shuffle_buffer, seed, frame_stride
+        self.epoch = 0
+        manifest = Store(self.store_path).manifest()["scenes"]
+        self.scene_ids = Store(self.store_path).scenes(split)
+        if not self.scene_ids:
+            raise ValueError(f"{self.store_path} has no complete scenes in split {split!r}")
+        self.windows = [Window(sid, n) for sid in self.scene_ids
+                        for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    @functools.cached_property
+    def _store(self) -> Store:  # opened lazily, once per worker process
+        return Store(self.store_path)
+
+    @functools.lru_cache(maxsize=8)
+    def _scene(self, scene_id: str) -> dict:
+        g = self._store.open_scene(scene_id)
+        spec = g.attrs["spec"]
+        visc = (spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0)
+        return {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
+                "viscosity": float(visc)}
+
+    def sample(self, w: Window, rng: np.random.Generator | None = None) -> dict:
+        s = self._scene(w.scene_id)
+        frames = slice(w.frame, w.frame + self.window)
+        pos = s["group"]["positions"][frames]
+        vel = s["group"]["velocities"][frames]
+        box, normals = s["box"], s["normals"]
+        if self.rotate and rng is not None:
+            R = rotation_y(float(rng.uniform(0, 2 * math.pi)))
+            pos, vel, box, normals = pos @ R.T, vel @ R.T, box @ R.T, normals @ R.T
+        item = {f"pos{k}": torch.from_numpy(np.ascontiguousarray(pos[k])) for k in range(self.window)}
+        item |= {f"vel{k}": torch.from_numpy(np.ascontiguousarray(vel[k])) for k in range(self.window)}
+        item |= {"box": torch.from_numpy(np.ascontiguousarray(box)),
+                 "box_normals": torch.from_numpy(np.ascontiguousarray(normals)),
+                 "viscosity": torch.tensor(s["viscosity"], dtype=torch.float32),
+                 "scene_id": w.scene_id, "frame": w.frame}
+        return item
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
+        rng = np.random.default_rng([self.seed, self.epoch, wid])
+        mine = self.windows[wid::nworkers]
+        buffer: list[Window] = []
+        for w in mine:
+            buffer.append(w)
+            if len(buffer) >= self.shuffle_buffer:
+                yield self.sample(buffer.pop(int(rng.integers(len(buffer)))), rng)
+        while buffer:
+            yield self.sample(buffer.pop(int(rng.integers(len(buffer)))), rng)
+
+
+def collate_list(batch: list[dict]) -> list[dict]:
+    """Scenes have different particle counts: a batch is a list (as the reference trains)."""
+    return batch

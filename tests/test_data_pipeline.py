@@ -1,0 +1,163 @@
+"""`lfcc data` end to end with the real solver on tiny scenes, and the store built from it."""
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import LFCC, run_lfcc
+from pipeline.groundtruth import stage as gt_stage
+from pipeline.scenes.spec import SceneSpec
+from pipeline.store.dataset import WindowDataset
+from pipeline.store.verify import verify_store
+from pipeline.store.zarr_store import Store
+
+TINY = ["dataset=demo", "scene=demo", "dataset.num_train=2", "dataset.num_valid=0", "dataset.num_test=1",
+        "dataset.duration=0.2", "scene.scale=[0.3,0.35]", "scene.containers=[box,box_small,cylinder]"]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A tiny store built by the real command: `lfcc data` with the solver."""
+    root = tmp_path_factory.mktemp("data") / "out"
+    r = run_lfcc("data", *TINY, root=root, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return root, Store(root / "dataset" / "demo-v1.zarr")
+
+
+def test_data_builds_a_verified_store_with_exact_frames(built):
+    root, store = built
+    problems, checked = verify_store(store)
+    assert problems == [] and checked == 3
+    m = store.manifest()["scenes"]
+    assert {e["split"] for e in m.values()} == {"train", "test"}
+    for sid in store.scenes():
+        g = store.open_scene(sid)
+        assert g["positions"].shape[0] == 11  # 0.2 s at 50 Hz, frame 0 included
+        assert g.attrs["solver_threads"] == 1 and g.attrs["stats"]["solver_methods"]["viscosity"] == 6
+        assert g.attrs["spec"]["scene_id"] == sid and "checksums" in g.attrs
+
+
+def test_frames_are_at_exact_times(built):
+    """Bodies start on the floor; sideways their centre of mass moves at its initial velocity at first,
+    so its x, z at frame k give the frame's time k / 50 (a frame a solver step late would be ~1 ms off)."""
+    root, store = built
+    for sid in store.scenes():
+        spec = SceneSpec.from_dict(store.open_scene(sid).attrs["spec"])
+        if len(spec.bodies) != 1:
+            continue
+        pos = store.read(sid, "positions")
+        t = np.arange(3) / 50.0
+        body = spec.bodies[0]
+        moved = pos[:3].mean(1) - spec.initial_state()[0].mean(0)
+        np.testing.assert_allclose(moved[:, [0, 2]], np.outer(t, body.velocity)[:, [0, 2]], atol=2e-5)
+        return
+    pytest.fail("no single-body scene in the tiny set")
+
+
+def test_rerun_skips_finished_scenes(built):
+    root, store = built
+    before = store.manifest()
+    t0 = time.monotonic()
+    r = run_lfcc("data", *TINY, root=root, timeout=600)
+    assert r.returncode == 0 and "0 scenes written" in r.stdout
+    assert store.manifest() == before
+    assert time.monotonic() - t0 < 60
+
+
+def test_kill_mid_write_resumes_without_loss(built, tmp_path):
+    root, store = built
+    target = tmp_path / "resumed.zarr"
+    cmd = [LFCC, "shard", *TINY, f"dataset.store={target}", "tracking=off"]
+    env = {**__import__("os").environ, "LFCC_ROOT": str(root)}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.monotonic() + 120
+    while not (target / ".staging").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    resumed = Store(target)
+    assert verify_store(resumed) == ([], 3)
+    assert not (target / ".staging").exists()
+    for sid in store.scenes():
+        assert resumed.open_scene(sid).attrs["checksums"] == store.open_scene(sid).attrs["checksums"]
+
+
+def test_verify_names_a_corrupted_chunk(built, tmp_path):
+    root, store = built
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(store.path, copy)
+    sid = store.scenes()[0]
+    shard = next((copy / "scenes" / sid / "positions" / "c").rglob("*"))
+    while shard.is_dir():
+        shard = next(shard.iterdir())
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
+    shard.write_bytes(bytes(data))
+    problems, _ = verify_store(Store(copy))
+    assert len(problems) == 1 and sid in problems[0] and "positions" in problems[0]
+    r = run_lfcc("data", "verify", *TINY, f"dataset.store={copy}", "tracking=off", root=root)
+    assert r.returncode == 1 and "positions" in r.stderr
+
+
+def test_windows_are_consecutive_frames_rotated_about_y(built):
+    root, store = built
+    ds = WindowDataset(store.path, "train", rotate=True, shuffle_buffer=4, seed=3)
+    assert len(ds) == 2 * 9
+    seen = set()
+    for item in ds:
+        pos = store.read(item["scene_id"], "positions")[item["frame"]:item["frame"] + 3]
+        box = store.read(item["scene_id"], "boundary_points")
+        # a rotation about y keeps heights and pairwise distances, and is the same for all parts
+        assert torch.allclose(item["pos0"][:, 1], torch.from_numpy(pos[0][:, 1]), atol=1e-5)
+        assert torch.allclose(item["box"][:, 1], torch.from_numpy(box[:, 1]), atol=1e-5)
+        r0 = torch.linalg.norm(item["pos2"] - item["pos0"], dim=1)
+        assert torch.allclose(r0, torch.from_numpy(np.linalg.norm(pos[2] - pos[0], axis=1)), atol=1e-5)
+        assert torch.allclose(torch.linalg.norm(item["box_normals"], dim=1), torch.ones(len(box)), atol=1e-5)
+        seen.add((item["scene_id"], item["frame"]))
+    assert len(seen) == len(ds)
+    loader = torch.utils.data.DataLoader(ds, batch_size=3, num_workers=2, collate_fn=list)
+    assert sorted((i["scene_id"], i["frame"]) for b in loader for i in b) == sorted(seen)
+
+
+def test_hdf5_round_trip_is_lossless(built, tmp_path):
+    root, store = built
+    from pipeline.store import interchange
+
+    files = interchange.export_h5(store, tmp_path / "h5")
+    assert {f.name for f in files} == {"train.h5", "test.h5"}
+    back = Store(tmp_path / "back.zarr").create("back", 1)
+    assert interchange.import_h5(tmp_path / "h5", back, 16) == 3
+    assert verify_store(back)[0] == []
+    for sid in store.scenes():
+        for name in ("positions", "velocities", "density", "boundary_points", "boundary_normals"):
+            np.testing.assert_array_equal(back.read(sid, name), store.read(sid, name))
+
+
+def test_a_failing_scene_is_recorded_and_others_go_on(built, tmp_path):
+    root, store = built
+    spec = SceneSpec.load(root / "scenes" / "demo" / f"{store.scenes()[0]}.json")
+    bad = json.loads(spec.to_json())
+    bad["bodies"][0]["shape"] = str(tmp_path / "missing.obj")
+    bad_spec = SceneSpec.from_dict(bad)
+    job = tmp_path / "job"
+    job.mkdir()
+    solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
+
+    class Bar:
+        total = n = 0
+
+        def refresh(self):
+            pass
+
+    result = gt_stage.run_worker(job, bad_spec, solver, "k", 120, Bar())
+    assert result["status"] == "failed" and "missing.obj" in result["error"]
+    assert not (job / "scene.json").exists()  # rejected before the solver started
