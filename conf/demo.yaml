@@ -8,6 +8,7 @@ defaults:
   - model: cconv
   - train: default
   - eval: default
+  - experiment: demo
   - _self_
 
 stage: demo

@@ -2,6 +2,7 @@
 defaults:
   - schema_estimate
   - common
+  - scene: default
   - dataset: default
   - model: cconv
   - train: default

@@ -2,6 +2,7 @@
 defaults:
   - schema_eval
   - common
+  - scene: default
   - dataset: default
   - model: cconv
   - train: default

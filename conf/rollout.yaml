@@ -2,6 +2,7 @@
 defaults:
   - schema_rollout
   - common
+  - scene: default
   - dataset: default
   - model: cconv
   - train: default

@@ -2,6 +2,7 @@
 defaults:
   - schema_train
   - common
+  - scene: default
   - dataset: default
   - model: cconv
   - train: default

@@ -322,6 +322,7 @@ class DataStageConfig(_Common):
 
 @dataclass
 class TrainStageConfig(_Common):
+    scene: SceneConfig = field(default_factory=SceneConfig)  # the distribution the data came from
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -345,7 +346,6 @@ class BenchStageConfig(DataStageConfig):
 
 @dataclass
 class DemoStageConfig(EvalStageConfig):
-    scene: SceneConfig = field(default_factory=SceneConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
 
 

@@ -24,3 +24,18 @@ def out_root(tmp_path, monkeypatch):
     monkeypatch.setenv("LFCC_ROOT", str(root))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     return root
+
+
+TINY = ["dataset=demo", "scene=demo", "dataset.num_train=2", "dataset.num_valid=1", "dataset.num_test=1",
+        "dataset.duration=0.2", "scene.scale=[0.3,0.35]", "scene.containers=[box,box_small,cylinder]"]
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """A tiny store built once by the real command (`lfcc data`, the real solver): (root, Store)."""
+    from pipeline.store.zarr_store import Store
+
+    root = tmp_path_factory.mktemp("data") / "out"
+    r = run_lfcc("data", *TINY, root=root, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return root, Store(root / "dataset" / "demo-v1.zarr")

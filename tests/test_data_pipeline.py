@@ -18,25 +18,15 @@ from pipeline.store.dataset import WindowDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 
-TINY = ["dataset=demo", "scene=demo", "dataset.num_train=2", "dataset.num_valid=0", "dataset.num_test=1",
-        "dataset.duration=0.2", "scene.scale=[0.3,0.35]", "scene.containers=[box,box_small,cylinder]"]
+from conftest import TINY
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """A tiny store built by the real command: `lfcc data` with the solver."""
-    root = tmp_path_factory.mktemp("data") / "out"
-    r = run_lfcc("data", *TINY, root=root, timeout=900)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return root, Store(root / "dataset" / "demo-v1.zarr")
-
-
-def test_data_builds_a_verified_store_with_exact_frames(built):
-    root, store = built
+def test_data_builds_a_verified_store_with_exact_frames(tiny_data):
+    root, store = tiny_data
     problems, checked = verify_store(store)
-    assert problems == [] and checked == 3
+    assert problems == [] and checked == 4
     m = store.manifest()["scenes"]
-    assert {e["split"] for e in m.values()} == {"train", "test"}
+    assert {e["split"] for e in m.values()} == {"train", "valid", "test"}
     for sid in store.scenes():
         g = store.open_scene(sid)
         assert g["positions"].shape[0] == 11  # 0.2 s at 50 Hz, frame 0 included
@@ -44,10 +34,10 @@ def test_data_builds_a_verified_store_with_exact_frames(built):
         assert g.attrs["spec"]["scene_id"] == sid and "checksums" in g.attrs
 
 
-def test_frames_are_at_exact_times(built):
+def test_frames_are_at_exact_times(tiny_data):
     """Bodies start on the floor; sideways their centre of mass moves at its initial velocity at first,
     so its x, z at frame k give the frame's time k / 50 (a frame a solver step late would be ~1 ms off)."""
-    root, store = built
+    root, store = tiny_data
     for sid in store.scenes():
         spec = SceneSpec.from_dict(store.open_scene(sid).attrs["spec"])
         if len(spec.bodies) != 1:
@@ -61,8 +51,8 @@ def test_frames_are_at_exact_times(built):
     pytest.fail("no single-body scene in the tiny set")
 
 
-def test_rerun_skips_finished_scenes(built):
-    root, store = built
+def test_rerun_skips_finished_scenes(tiny_data):
+    root, store = tiny_data
     before = store.manifest()
     t0 = time.monotonic()
     r = run_lfcc("data", *TINY, root=root, timeout=600)
@@ -71,8 +61,8 @@ def test_rerun_skips_finished_scenes(built):
     assert time.monotonic() - t0 < 60
 
 
-def test_kill_mid_write_resumes_without_loss(built, tmp_path):
-    root, store = built
+def test_kill_mid_write_resumes_without_loss(tiny_data, tmp_path):
+    root, store = tiny_data
     target = tmp_path / "resumed.zarr"
     cmd = [LFCC, "shard", *TINY, f"dataset.store={target}", "tracking=off"]
     env = {**__import__("os").environ, "LFCC_ROOT": str(root)}
@@ -85,14 +75,14 @@ def test_kill_mid_write_resumes_without_loss(built, tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     resumed = Store(target)
-    assert verify_store(resumed) == ([], 3)
+    assert verify_store(resumed) == ([], 4)
     assert not (target / ".staging").exists()
     for sid in store.scenes():
         assert resumed.open_scene(sid).attrs["checksums"] == store.open_scene(sid).attrs["checksums"]
 
 
-def test_verify_names_a_corrupted_chunk(built, tmp_path):
-    root, store = built
+def test_verify_names_a_corrupted_chunk(tiny_data, tmp_path):
+    root, store = tiny_data
     copy = tmp_path / "copy.zarr"
     shutil.copytree(store.path, copy)
     sid = store.scenes()[0]
@@ -108,8 +98,8 @@ def test_verify_names_a_corrupted_chunk(built, tmp_path):
     assert r.returncode == 1 and "positions" in r.stderr
 
 
-def test_windows_are_consecutive_frames_rotated_about_y(built):
-    root, store = built
+def test_windows_are_consecutive_frames_rotated_about_y(tiny_data):
+    root, store = tiny_data
     ds = WindowDataset(store.path, "train", rotate=True, shuffle_buffer=4, seed=3)
     assert len(ds) == 2 * 9
     seen = set()
@@ -128,22 +118,22 @@ def test_windows_are_consecutive_frames_rotated_about_y(built):
     assert sorted((i["scene_id"], i["frame"]) for b in loader for i in b) == sorted(seen)
 
 
-def test_hdf5_round_trip_is_lossless(built, tmp_path):
-    root, store = built
+def test_hdf5_round_trip_is_lossless(tiny_data, tmp_path):
+    root, store = tiny_data
     from pipeline.store import interchange
 
     files = interchange.export_h5(store, tmp_path / "h5")
-    assert {f.name for f in files} == {"train.h5", "test.h5"}
+    assert {f.name for f in files} == {"train.h5", "valid.h5", "test.h5"}
     back = Store(tmp_path / "back.zarr").create("back", 1)
-    assert interchange.import_h5(tmp_path / "h5", back, 16) == 3
+    assert interchange.import_h5(tmp_path / "h5", back, 16) == 4
     assert verify_store(back)[0] == []
     for sid in store.scenes():
         for name in ("positions", "velocities", "density", "boundary_points", "boundary_normals"):
             np.testing.assert_array_equal(back.read(sid, name), store.read(sid, name))
 
 
-def test_a_failing_scene_is_recorded_and_others_go_on(built, tmp_path):
-    root, store = built
+def test_a_failing_scene_is_recorded_and_others_go_on(tiny_data, tmp_path):
+    root, store = tiny_data
     spec = SceneSpec.load(root / "scenes" / "demo" / f"{store.scenes()[0]}.json")
     bad = json.loads(spec.to_json())
     bad["bodies"][0]["shape"] = str(tmp_path / "missing.obj")

@@ -101,5 +101,5 @@ def test_bad_specs_are_rejected_with_clear_messages(edit, message):
 
 def test_scene_stage_rejects_bodies_that_cannot_fit():
     cfg = data_cfg("scene.scale=[3.0,3.0]")
-    with pytest.raises(SpecError, match="does not fit"):
+    with pytest.raises(SpecError, match="fits container .* lower scene.scale"):
         sample(cfg)

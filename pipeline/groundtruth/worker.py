@@ -59,8 +59,10 @@ def simulate(job: Path) -> dict:
         raise RuntimeError(f"the solver runs effect methods {active}, the scene asks for {expected}")
     sim.set_state(pos0, vel0)
     start = time.perf_counter()
+    stamps = np.zeros(frames)
 
     def on_frame(k: int, state: dict) -> None:
+        stamps[k] = time.perf_counter()
         for key, name in (("position", "positions"), ("velocity", "velocities"), ("density", "density")):
             if not np.isfinite(state[key]).all():
                 raise FloatingPointError(f"non-finite {key} at frame {k} (t = {times[k]:.3f} s)")
@@ -69,6 +71,9 @@ def simulate(job: Path) -> dict:
 
     sim.run(times, on_frame)
     solver_s = time.perf_counter() - start
+    # frame 1 comes after the boundary map is built: time steps alone from there on
+    stepping_s = float(stamps[-1] - stamps[1]) if frames > 2 else solver_s
+    stepped = (frames - 2) / spec.fps if frames > 2 else spec.duration
     sim.close()
     out["density"][0] = out["density"][1]  # the solver computes density on its first step
     points, normals = boundary.sample_surface(verts, faces, spec.particle_radius, spec.seed)
@@ -79,7 +84,8 @@ def simulate(job: Path) -> dict:
     outside = ~container.inside(flat, margin=-spec.particle_radius)
     compression = np.clip(out["density"][1:] / spec.density - 1, 0, None).mean(1)
     return {"status": "ok", "scene_id": spec.scene_id, "particles": n, "frames": frames,
-            "boundary_particles": len(points), "solver_s": solver_s, "wall_s_per_sim_s": solver_s / spec.duration,
+            "boundary_particles": len(points), "solver_s": solver_s, "setup_s": float(stamps[1] - start),
+            "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
             "fraction_outside": float(outside.mean()), "solver_methods": active,
             "threads": int(solver.threads)}

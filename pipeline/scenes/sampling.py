@@ -45,6 +45,29 @@ def place_body(local: np.ndarray, container: containers.Container, occupied: np.
     return None
 
 
+BODY_DRAWS = 10
+
+
+def _draw_and_place(scene_cfg, choices, container, occupied, budget: int, rng):
+    """A random body that fits the free space and the particle budget: (Body, its particles) or None."""
+    r = scene_cfg.particle_radius
+    for _ in range(BODY_DRAWS):
+        shape = str(rng.choice(choices))
+        scale = float(rng.uniform(*scene_cfg.scale))
+        rotation = shapes.random_rotation(rng)
+        local = shapes.sample_body(shape, scale, rotation, 2 * r)
+        if len(local) == 0 or len(local) > budget:
+            continue
+        centre = place_body(local, container, occupied, r, rng)
+        if centre is None:
+            continue
+        vxz = rng.uniform(-scene_cfg.velocity_xz, scene_cfg.velocity_xz, size=2)
+        vy = rng.uniform(-scene_cfg.velocity_y, scene_cfg.velocity_y)
+        velocity = [float(vxz[0]), float(vy), float(vxz[1])]
+        return Body(shape, scale, rotation.tolist(), centre.tolist(), velocity), local + centre
+    return None
+
+
 def sample_scene(scene_cfg, scene_id: str, split: str, seed: int, duration: float, fps: int,
                  viscosity: float | None = None) -> SceneSpec:
     rng = np.random.default_rng(seed)
@@ -52,23 +75,19 @@ def sample_scene(scene_cfg, scene_id: str, split: str, seed: int, duration: floa
     lo_b, hi_b = scene_cfg.bodies
     r = scene_cfg.particle_radius
     choices = list(scene_cfg.shapes) + list(scene_cfg.obj_files)
-    bodies, occupied = [], np.zeros(0, dtype=np.int64)
+    bodies, occupied, total = [], np.zeros(0, dtype=np.int64), 0
     for _ in range(int(rng.integers(lo_b, hi_b + 1))):
-        shape = str(rng.choice(choices))
-        scale = float(rng.uniform(*scene_cfg.scale))
-        rotation = shapes.random_rotation(rng)
-        local = shapes.sample_body(shape, scale, rotation, 2 * r)
-        centre = place_body(local, container, occupied, r, rng)
-        if centre is None:
+        placed = _draw_and_place(scene_cfg, choices, container, occupied, scene_cfg.max_particles - total, rng)
+        if placed is None:
             if not bodies:
-                raise SpecError(f"scene {scene_id}: a {shape} of scale {scale:.2f} does not fit container "
-                                f"{container.name!r}; lower scene.scale")
+                raise SpecError(f"scene {scene_id}: no {'/'.join(choices)} body of scale {list(scene_cfg.scale)} "
+                                f"fits container {container.name!r} within scene.max_particles="
+                                f"{scene_cfg.max_particles}; lower scene.scale")
             break
-        vxz = rng.uniform(-scene_cfg.velocity_xz, scene_cfg.velocity_xz, size=2)
-        vy = rng.uniform(-scene_cfg.velocity_y, scene_cfg.velocity_y)
-        bodies.append(Body(shape, scale, rotation.tolist(), centre.tolist(), [float(vxz[0]), float(vy),
-                                                                                float(vxz[1])]))
-        occupied = np.union1d(occupied, _occupied_keys(local + centre, 2 * r))
+        body, particles = placed
+        bodies.append(body)
+        total += len(particles)
+        occupied = np.union1d(occupied, _occupied_keys(particles, 2 * r))
     effects = {}
     for name in ("viscosity", "surface_tension", "vorticity", "drag"):
         e = scene_cfg.effects[name]

@@ -30,7 +30,7 @@ def rotation_y(angle: float) -> np.ndarray:
 
 class WindowDataset(torch.utils.data.IterableDataset):
     def __init__(self, store_path, split: str, window: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
-                 seed: int = 0, frame_stride: int = 1):
+                 seed: int = 0, frame_stride: int = 1, shard: tuple[int, int] = (0, 1)):
         self.store_path, self.split, self.window = str(store_path), split, window
         self.rotate, self.shuffle_buffer, self.seed, self.frame_stride = rotate, shuffle_buffer, seed, frame_stride
         self.epoch = 0
@@ -38,8 +38,9 @@ class WindowDataset(torch.utils.data.IterableDataset):
         self.scene_ids = Store(self.store_path).scenes(split)
         if not self.scene_ids:
             raise ValueError(f"{self.store_path} has no complete scenes in split {split!r}")
-        self.windows = [Window(sid, n) for sid in self.scene_ids
-                        for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
+        windows = [Window(sid, n) for sid in self.scene_ids
+                   for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
+        self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
 
     def __len__(self) -> int:
         return len(self.windows)

@@ -1,0 +1,79 @@
+"""`lfcc bench bench.target=groundtruth`: what each solver effect costs, measured.
+
+One scene (the dataset's first, sampled from the configured distribution) is run
+with no effects, then with each effect method alone, serially and single-threaded.
+Reported: wall seconds of time stepping per simulated second (the boundary map
+set-up excluded) and the ratio to the run with no effects.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from pipeline import tracking
+from pipeline.groundtruth.stage import run_worker
+from pipeline.paths import atomic_write_text
+from pipeline.scenes import sampling
+
+VARIANTS = [
+    ("none", None, None),
+    ("viscosity", "standard", {"coefficient": 0.01}),
+    ("viscosity", "weiler_2018", {"coefficient": 0.01}),
+    ("viscosity", "bender_koschier_2017", {"coefficient": 0.01}),
+    ("surface_tension", "akinci_2013", {"coefficient": 0.05}),
+    ("surface_tension", "becker_2007", {"coefficient": 0.05}),
+    ("vorticity", "vorticity_confinement", {"coefficient": 0.01}),
+    ("drag", "macklin_2014", {"coefficient": 0.01}),
+]
+
+
+def effect_costs(cfg, out: Path) -> list[dict]:
+    sid, split, seed, _ = sampling.dataset_plan(cfg.dataset)[0]
+    base = sampling.sample_scene(cfg.scene, sid, split, seed, cfg.dataset.duration, cfg.dataset.fps)
+    solver = {**OmegaConf.to_container(cfg.solver, resolve=True), "threads": 1}
+    rows = []
+    for effect, method, params in tqdm(VARIANTS, desc="effects", unit="run"):
+        spec = sampling.SceneSpec.from_dict(json.loads(base.to_json()))
+        spec.effects = {k: None for k in ("viscosity", "surface_tension", "vorticity", "drag")}
+        if method:
+            spec.effects[effect] = {"method": method, **params}
+        name = f"{effect}-{method or 'off'}"
+        job = out / "jobs" / name
+        job.mkdir(parents=True, exist_ok=True)
+        bar = tqdm(total=spec.num_frames, desc=name, unit="frame", leave=False)
+        result = run_worker(job, spec, solver, name, cfg.solver.timeout_s, bar)
+        bar.close()
+        rows.append({"effect": effect, "method": method or "-", "status": result["status"],
+                     "particles": result.get("particles"), "wall_s_per_sim_s": result.get("wall_s_per_sim_s")})
+    ref = rows[0]["wall_s_per_sim_s"]
+    for r in rows:
+        r["ratio_to_none"] = r["wall_s_per_sim_s"] / ref if r["wall_s_per_sim_s"] and ref else None
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| effect | method | particles | wall s per simulated s | ratio to no effects |", "|---|---|---|---|---|"]
+    for r in rows:
+        cost = f"{r['wall_s_per_sim_s']:.2f}" if r["wall_s_per_sim_s"] else r["status"]
+        ratio = f"{r['ratio_to_none']:.2f}" if r["ratio_to_none"] else "–"
+        lines.append(f"| {r['effect']} | {r['method']} | {r['particles']} | {cost} | {ratio} |")
+    return "\n".join(lines)
+
+
+def run(cfg) -> Path:
+    out = Path(cfg.bench.output)
+    with tracking.stage_run(cfg, "bench-groundtruth") as tr:
+        rows = effect_costs(cfg, out)
+        for k, r in enumerate(rows):
+            if r["wall_s_per_sim_s"]:
+                tr.log_metric(f"cost_{r['effect']}_{r['method']}", r["wall_s_per_sim_s"])
+        table = markdown(rows)
+        atomic_write_text(out / "groundtruth.json", json.dumps(rows, indent=1))
+        atomic_write_text(out / "groundtruth.md", table + "\n")
+        tr.log_artifact(out / "groundtruth.json")
+        tr.log_artifact(out / "groundtruth.md")
+    print(table)
+    return out / "groundtruth.json"

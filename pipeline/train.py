@@ -1,0 +1,223 @@
+"""`lfcc train`: stage 4, the paper's training (NOTES §4) on the zarr store.
+
+Loss of eqs. 16-17 over two steps (step 2 from step 1's prediction), Adam with the step
+schedule, batches of scenes with different particle counts (a list), random rotation about
+y. Checkpoints (model, optimiser, scheduler, RNG, data position) are written atomically
+every train.checkpoint_every iterations and a rerun resumes from the last one with the same
+schedule; a non-finite loss stops training, keeping the last good checkpoint. Under
+torchrun every rank trains on its own share of the windows and gradients are averaged
+(gloo on CPU, nccl on GPU).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from pipeline import tracking
+from pipeline.model.factory import build_model
+from pipeline.model.integrate import step
+from pipeline.model.loss import position_loss
+from pipeline.paths import Paths
+from pipeline.store.dataset import WindowDataset
+
+FORMAT, VERSION = "lfcc.checkpoint", 1
+LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def lr_factor(iteration: int, total: int, schedule: str) -> float:
+    """x1 until half-way, then halved at 50/60/70/80/90 % (reference: 5 halvings; paper: 6)."""
+    marks = [0.5, 0.6, 0.7, 0.8, 0.9] + ([0.95] if schedule == "paper" else [])
+    return 0.5 ** sum(iteration >= m * total for m in marks)
+
+
+def sample_loss(model, s: dict, tcfg, viscosity) -> torch.Tensor:
+    """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction."""
+    kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
+    p1, v1, n1 = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], viscosity,
+                      position_gradients=tcfg.position_gradients)
+    if not bool(torch.isfinite(p1).all()):  # a diverged step 1: report it as a non-finite loss
+        return p1.new_tensor(float("nan"))
+    p2, _, n2 = step(model, p1, v1, s["box"], s["box_normals"], viscosity, position_gradients=tcfg.position_gradients)
+    return 0.5 * position_loss(p1, s["pos1"], n1, **kw) + 0.5 * position_loss(p2, s["pos2"], n2, **kw)
+
+
+def to_device(s: dict, device) -> dict:
+    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in s.items()}
+
+
+class Batches:
+    """Endless batches over epochs, resumable at (epoch, samples already taken in it)."""
+
+    def __init__(self, dataset: WindowDataset, batch_size: int, epoch: int = 0, taken: int = 0):
+        self.dataset, self.batch_size, self.epoch, self.taken = dataset, batch_size, epoch, taken
+        self._it = self._start()
+
+    def _start(self):
+        self.dataset.set_epoch(self.epoch)
+        it = iter(self.dataset)
+        for _ in range(self.taken):
+            next(it)
+        return it
+
+    def next(self) -> list[dict]:
+        batch = []
+        while len(batch) < self.batch_size:
+            try:
+                batch.append(next(self._it))
+                self.taken += 1
+            except StopIteration:
+                self.epoch, self.taken = self.epoch + 1, 0
+                self._it = self._start()
+        return batch
+
+
+def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batches, cfg) -> None:
+    state = {"format": FORMAT, "version": VERSION, "iteration": iteration, "model": model.state_dict(),
+             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
+             "taken": batches.taken, "torch_rng": torch.get_rng_state(),
+             "config": OmegaConf.to_yaml(cfg, resolve=True)}
+    tmp = path.with_suffix(".tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A checkpoint written by save_checkpoint; weights_only=True, so nothing is unpickled."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an lfcc checkpoint (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
+    if state.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {state.get('version')} is not supported (expected {VERSION})")
+    missing = {"model", "optimizer", "scheduler", "iteration", "epoch", "taken"} - set(state)
+    if missing:
+        raise CheckpointError(f"{path}: checkpoint lacks {sorted(missing)}")
+    return state
+
+
+def checkpoint_dir(cfg) -> Path:
+    name = cfg.tracking.run_name or "default"
+    return Paths.from_config(cfg.paths).checkpoints / f"{cfg.dataset.name}-v{cfg.dataset.version}" / name
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+@torch.no_grad()
+def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) -> dict[str, float]:
+    """Mean n+1 / n+2 particle distance in mm on up to `limit` validation windows."""
+    errs = [[], []]
+    for k, s in enumerate(dataset):
+        if k >= limit:
+            break
+        s = to_device(s, device)
+        visc = s["viscosity"] if model.shape.use_viscosity else None
+        p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc)
+        p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc)
+        errs[0].append(float((p1 - s["pos1"]).norm(dim=1).mean()) * 1000)
+        errs[1].append(float((p2 - s["pos2"]).norm(dim=1).mean()) * 1000)
+    return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}
+
+
+def train(cfg, run) -> Path:
+    t = cfg.train
+    rank, world = _distributed()
+    device = torch.device(t.device if t.device != "cuda" or torch.cuda.is_available() else "cpu")
+    torch.manual_seed(t.seed)
+    model = build_model(cfg.model).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, t.iterations, t.lr_schedule))
+    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=t.shuffle_buffer, seed=t.seed,
+                         shard=(rank, world))
+    ckdir = checkpoint_dir(cfg)
+    last = ckdir / "last.pt"
+    start, epoch, taken = 0, 0, 0
+    if last.exists():
+        state = load_checkpoint(last)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        start, epoch, taken = state["iteration"], state["epoch"], state["taken"]
+        if rank == 0:
+            print(f"lfcc train: resuming from {last} at iteration {start}")
+    batches = Batches(data, t.batch_size, epoch, taken)
+    try:
+        valid = WindowDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
+    except ValueError:
+        valid = None
+    bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
+    t0, done = time.monotonic(), 0
+    for it in range(start, t.iterations):
+        batch = [to_device(s, device) for s in batches.next()]
+        opt.zero_grad(set_to_none=True)
+        loss = LOSS_SCALE * sum(sample_loss(model, s, t, s["viscosity"] if model.shape.use_viscosity else None)
+                                for s in batch) / len(batch)
+        value = float(loss.detach())
+        if not torch.isfinite(loss):
+            kept = last if last.exists() else "none written yet"
+            print(f"lfcc train: non-finite loss ({value}) at iteration {it}; stopping. "
+                  f"Last good checkpoint: {kept}", file=sys.stderr)
+            run.log_metric("nonfinite_at", it)
+            raise SystemExit(1)
+        loss.backward()
+        if world > 1:
+            for p in model.parameters():
+                if p.grad is not None:
+                    dist.all_reduce(p.grad)
+                    p.grad /= world
+        opt.step()
+        sched.step()
+        done += 1
+        rate = done / (time.monotonic() - t0)
+        run.log_metrics({"loss": value, "lr": sched.get_last_lr()[0], "it_per_s": rate}, step=it + 1)
+        bar.set_postfix(loss=f"{value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+        bar.update(1)
+        if rank == 0 and valid is not None and (it + 1) % t.validate_every == 0:
+            run.log_metrics(validation_errors(model, valid, device), step=it + 1)
+        if rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations):
+            save_checkpoint(last, model, opt, sched, it + 1, batches, cfg)
+    bar.close()
+    final = ckdir / "model.pt"
+    if rank == 0:
+        if not last.exists():
+            save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg)
+        torch.save(model.state_dict(), final.with_suffix(".tmp"))
+        os.replace(final.with_suffix(".tmp"), final)
+        if valid is not None:
+            run.log_metrics(validation_errors(model, valid, device), step=t.iterations)
+        run.log_artifact(last, "checkpoints")
+        run.log_artifact(final, "model")
+    if world > 1:
+        dist.barrier()
+    return final
+
+
+def run(cfg) -> Path:
+    rank = int(os.environ.get("RANK", "0"))
+    if rank == 0:
+        with tracking.stage_run(cfg, "train") as r:
+            final = train(cfg, r)
+    else:
+        final = train(cfg, tracking.Run(None, 1))
+    if rank == 0:
+        print(f"lfcc train: model at {final}")
+    return final
