@@ -48,6 +48,7 @@ bench: setup
 	-@$(BIN)/python -c "import open3d" 2>/dev/null || $(BIN)/python -m pip install -q "open3d-cpu==0.20.0"
 	$(LFCC) bench bench.target=ops $(ARGS)
 	$(LFCC) bench bench.target=groundtruth $(ARGS)
+	$(LFCC) bench bench.target=train $(ARGS)
 
 clean:
 	rm -rf build *.egg-info pipeline/_C*.so lfcc-out .pytest_cache

@@ -1,24 +1,22 @@
 """`lfcc data` end to end with the real solver on tiny scenes, and the store built from it."""
 import json
+import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import LFCC, run_lfcc
+from conftest import LFCC, TINY, run_lfcc
 from pipeline.groundtruth import stage as gt_stage
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.dataset import WindowDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 
-from conftest import TINY
 
 
 def test_data_builds_a_verified_store_with_exact_frames(tiny_data):
@@ -65,7 +63,7 @@ def test_kill_mid_write_resumes_without_loss(tiny_data, tmp_path):
     root, store = tiny_data
     target = tmp_path / "resumed.zarr"
     cmd = [LFCC, "shard", *TINY, f"dataset.store={target}", "tracking=off"]
-    env = {**__import__("os").environ, "LFCC_ROOT": str(root)}
+    env = {**os.environ, "LFCC_ROOT": str(root)}
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     deadline = time.monotonic() + 120
     while not (target / ".staging").exists() and proc.poll() is None and time.monotonic() < deadline:

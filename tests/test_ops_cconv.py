@@ -1,11 +1,11 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
 import itertools
-import math
+import sys
 
 import pytest
 import torch
 
-from pipeline.ops import ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import ContinuousConv, ConvOptions, Neighbors, cconv_apply, cconv_geometry, radius_search
 from pipeline.ops import reference
 from pipeline.ops.options import INTERPOLATIONS, MAPPINGS
 
@@ -233,6 +233,6 @@ def test_opcheck_passes_for_every_op():
 def test_missing_build_names_the_fix(monkeypatch):
     from pipeline.ops import _ext
 
-    monkeypatch.setitem(__import__("sys").modules, "pipeline._C", None)
+    monkeypatch.setitem(sys.modules, "pipeline._C", None)
     with pytest.raises(_ext.ExtensionMissingError, match="make setup"):
         _ext.load.__wrapped__()

@@ -14,8 +14,8 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.bench.timing import machine, write_results
 from pipeline.groundtruth.stage import run_worker
-from pipeline.paths import atomic_write_text
 from pipeline.scenes import sampling
 
 VARIANTS = [
@@ -70,10 +70,4 @@ def run(cfg) -> Path:
         for k, r in enumerate(rows):
             if r["wall_s_per_sim_s"]:
                 tr.log_metric(f"cost_{r['effect']}_{r['method']}", r["wall_s_per_sim_s"])
-        table = markdown(rows)
-        atomic_write_text(out / "groundtruth.json", json.dumps(rows, indent=1))
-        atomic_write_text(out / "groundtruth.md", table + "\n")
-        tr.log_artifact(out / "groundtruth.json")
-        tr.log_artifact(out / "groundtruth.md")
-    print(table)
-    return out / "groundtruth.json"
+        return write_results(out, "groundtruth", {**machine(), "rows": rows}, markdown(rows), tr)

@@ -5,18 +5,15 @@ reference surface density, R = 0.1125 m, the paper's network and layer shapes).
 """
 from __future__ import annotations
 
-import json
 import math
-import platform
 from pathlib import Path
 
 import torch
 
 from pipeline import tracking
-from pipeline.bench.timing import median_ms
+from pipeline.bench.timing import machine, median_ms, write_results
 from pipeline.model.cconv_net import CConvNet, NetworkShape
 from pipeline.ops import cconv_apply, cconv_geometry, radius_search
-from pipeline.paths import atomic_write_text
 
 SPACING = 0.05
 
@@ -243,12 +240,4 @@ def run(cfg) -> Path:
             rows.append(row)
             tr.log_metrics({f"frame_forward_ms_{k}": v for k, v in row["frame_forward_ms"].items()}, step=n)
             tr.log_metrics({f"search_ms_{k}": v for k, v in row["search_ms"].items()}, step=n)
-        result = {"machine": platform.processor() or platform.machine(), "torch": torch.__version__, "rows": rows}
-        table = markdown(rows)
-        atomic_write_text(out / "ops.json", json.dumps(result, indent=2))
-        atomic_write_text(out / "ops.md", table + "\n")
-        tr.log_artifact(out / "ops.json")
-        tr.log_artifact(out / "ops.md")
-    print(table)
-    print(f"\nwritten: {out / 'ops.json'}, {out / 'ops.md'}")
-    return out / "ops.json"
+        return write_results(out, "ops", {**machine(), "rows": rows}, markdown(rows), tr)

@@ -1,8 +1,15 @@
-"""Median wall time of a callable after warm-up."""
+"""Shared by the benchmarks: medians of wall time, the machine, and writing results."""
 from __future__ import annotations
 
+import json
+import platform
 import statistics
 import time
+from pathlib import Path
+
+import torch
+
+from pipeline.paths import atomic_write_text
 
 
 def median_ms(fn, repeats: int = 5, warmup: int = 1) -> float:
@@ -14,3 +21,19 @@ def median_ms(fn, repeats: int = 5, warmup: int = 1) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def machine() -> dict:
+    return {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
+
+
+def write_results(out: Path, name: str, result, table: str, run) -> Path:
+    """<out>/<name>.json and <name>.md, both logged to the stage's MLflow run; prints the table."""
+    atomic_write_text(out / f"{name}.json", json.dumps(result, indent=2))
+    atomic_write_text(out / f"{name}.md", table + "\n")
+    run.log_artifact(out / f"{name}.json")
+    run.log_artifact(out / f"{name}.md")
+    print(table)
+    print(f"\nwritten: {out / (name + '.json')}, {out / (name + '.md')}")
+    return out / f"{name}.json"
