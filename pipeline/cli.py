@@ -55,6 +55,29 @@ def _print_versions() -> None:
         print(f"{k}: {v}")
 
 
+HYDRA_VALUE_FLAGS = {"-c", "--cfg", "-p", "--package", "-cp", "--config-path", "-cn", "--config-name", "-cd",
+                     "--config-dir", "--experimental-rerun"}
+INFO_CHOICES = {"all", "config", "defaults", "defaults-tree", "plugins", "searchpath"}
+
+
+def _split_hydra_args(args: list[str]) -> tuple[list[str], list[str]]:
+    """(Hydra's flags with their values, the overrides): Hydra wants the overrides in one run."""
+    flags, overrides, k = [], [], 0
+    while k < len(args):
+        a = args[k]
+        if a.startswith("-"):
+            flags.append(a)
+            takes_value = a in HYDRA_VALUE_FLAGS or (a == "--info" and k + 1 < len(args)
+                                                      and args[k + 1] in INFO_CHOICES)
+            if takes_value and k + 1 < len(args):
+                flags.append(args[k + 1])
+                k += 1
+        else:
+            overrides.append(a)
+        k += 1
+    return flags, overrides
+
+
 def _hydra_flags(args: list[str]) -> bool:
     """Whether Hydra itself handles these args (help, config printing, multirun) before any work."""
     return any(a.startswith("-") for a in args)
@@ -114,7 +137,8 @@ def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
     def app(cfg):
         return _run_task(name, stage, cfg)
 
-    sys.argv = [f"lfcc-{name}", f"hydra.job.name={name}", *args]
+    flags, overrides = _split_hydra_args(args)
+    sys.argv = [f"lfcc-{name}", *flags, *overrides, f"hydra.job.name={name}"]
     app()
 
 

@@ -127,7 +127,10 @@ def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None) -> Itera
 
     logging.getLogger("alembic").setLevel(logging.WARNING)
     paths.root.mkdir(parents=True, exist_ok=True)
+    user_uri = os.environ.get("MLFLOW_TRACKING_URI")
     mlflow.set_tracking_uri(tracking_uri(tcfg, paths))
+    if user_uri is None:  # mlflow exports the URI to the environment; keep it from leaking into later runs
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
     nested = mlflow.active_run() is not None
     if not nested:
         mlflow.set_experiment(experiment_id=_experiment_id(tcfg.experiment, paths))

@@ -12,7 +12,7 @@ LFCC = str(Path(sys.executable).with_name("lfcc"))
 
 
 def run_lfcc(*args: str, root: Path | None = None, timeout: float = 600, env: dict | None = None):
-    full_env = {**os.environ, **(env or {})}
+    full_env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | (env or {})
     if root is not None:
         full_env["LFCC_ROOT"] = str(root)
     return subprocess.run([LFCC, *args], capture_output=True, text=True, timeout=timeout, env=full_env)

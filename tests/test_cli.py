@@ -48,3 +48,17 @@ def test_bad_config_exits_2_naming_the_key(out_root, override, expected):
 def test_unbuilt_stage_says_so_and_exits_non_zero(out_root, name):
     r = run_lfcc(name)
     assert r.returncode == EXIT_NOT_BUILT and "not built yet" in r.stderr
+
+
+def test_multirun_through_the_joblib_launcher(out_root):
+    r = run_lfcc("scenes", "-m", "dataset=demo", "scene=demo", "dataset.seed=0,1", "hydra/launcher=joblib",
+                 "tracking=off")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.count("scene specs in") == 2
+    assert (out_root / "runs" / "scenes-multirun").is_dir() and (out_root / "scenes" / "demo" / "index.json").exists()
+
+
+def test_submitit_slurm_launcher_config_composes(out_root):
+    r = run_lfcc("groundtruth", "dataset.parts=2", "hydra/launcher=submitit_slurm", "--cfg", "hydra")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "hydra/launcher: submitit_slurm" in r.stdout and "submitit_folder" in r.stdout

@@ -19,6 +19,14 @@ from pipeline.store.zarr_store import Store
 
 
 
+class SilentBar:
+    """Stands in for the tqdm bar run_worker updates."""
+    total = n = 0
+
+    def refresh(self):
+        pass
+
+
 def test_data_builds_a_verified_store_with_exact_frames(tiny_data):
     root, store = tiny_data
     problems, checked = verify_store(store)
@@ -140,12 +148,22 @@ def test_a_failing_scene_is_recorded_and_others_go_on(tiny_data, tmp_path):
     job.mkdir()
     solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
 
-    class Bar:
-        total = n = 0
-
-        def refresh(self):
-            pass
-
-    result = gt_stage.run_worker(job, bad_spec, solver, "k", 120, Bar())
+    result = gt_stage.run_worker(job, bad_spec, solver, "k", 120, SilentBar())
     assert result["status"] == "failed" and "missing.obj" in result["error"]
     assert not (job / "scene.json").exists()  # rejected before the solver started
+
+
+def test_effects_on_and_off_reach_the_solver_and_run(tiny_data, tmp_path):
+    """Viscosity off, surface tension on: the solver's material block and its running methods say so."""
+    root, store = tiny_data
+    spec = SceneSpec.load(root / "scenes" / "demo" / f"{store.scenes()[0]}.json")
+    spec.effects = {"viscosity": None, "surface_tension": {"method": "akinci_2013", "coefficient": 0.05},
+                    "vorticity": None, "drag": {"method": "macklin_2014", "coefficient": 0.01}}
+    solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
+
+    result = gt_stage.run_worker(tmp_path, spec, solver, "k", 300, SilentBar())
+    assert result["status"] == "ok", result.get("error")
+    assert result["solver_methods"] == {"viscosity": 0, "surface_tension": 2, "vorticity": 0, "drag": 1}
+    material = json.loads((tmp_path / "scene.json").read_text())["Materials"][0]
+    assert material["viscosityMethod"] == 0 and material["surfaceTensionMethod"] == 2
+    assert material["surfaceTension"] == 0.05 and "viscosity" not in material

@@ -103,3 +103,18 @@ def test_scene_stage_rejects_bodies_that_cannot_fit():
     cfg = data_cfg("scene.scale=[3.0,3.0]")
     with pytest.raises(SpecError, match="fits container .* lower scene.scale"):
         sample(cfg)
+
+
+def test_user_obj_shapes_are_volume_sampled_like_the_built_in_ones(tmp_path):
+    from pipeline.scenes import shapes
+
+    corners = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    hull = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1), (2, 3, 7), (2, 7, 6), (0, 2, 6),
+            (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    obj = tmp_path / "cube.obj"
+    containers.write_obj(obj, corners, np.array(hull))
+    rot = shapes.random_rotation(np.random.default_rng(0))
+    ours = shapes.sample_body(str(obj), 0.47, rot, 0.05)
+    builtin = shapes.sample_body("cube", 0.47, rot, 0.05)
+    assert len(ours) == len(builtin) > 500
+    np.testing.assert_allclose(np.sort(ours, axis=0), np.sort(builtin, axis=0))

@@ -1,4 +1,6 @@
 """A stage run is an MLflow run in the sqlite store under the output root, readable back."""
+import os
+
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
@@ -20,6 +22,7 @@ def test_stage_run_logs_params_metric_series_and_artifact(out_root, tmp_path):
             child.log_metric("x", 2.0)
     paths = Paths.from_config(cfg.paths)
     assert (paths.root / "mlflow.db").exists()
+    assert "MLFLOW_TRACKING_URI" not in os.environ  # later runs in this process or its children are not redirected
     client = MlflowClient(tracking_uri=f"sqlite:///{paths.root / 'mlflow.db'}")
     got = client.get_run(run.run_id)
     assert got.data.params["dataset.name"] == "default"
