@@ -191,7 +191,7 @@ class DatasetConfig:
     num_train: int = 20
     num_valid: int = 2
     num_test: int = 4
-    duration: float = 4.0  # simulated seconds per scene
+    duration: float = 3.0  # simulated seconds per scene
     fps: int = 50
     store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
     interchange: str = "${paths.root}/interchange/${.name}"  # LagrangeBench-style HDF5 (data export / import)

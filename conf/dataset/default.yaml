@@ -5,7 +5,7 @@ seed: 0
 num_train: 20
 num_valid: 2
 num_test: 4
-duration: 4.0
+duration: 3.0
 fps: 50
 store: ${paths.dataset}/${.name}-v${.version}.zarr
 interchange: ${paths.root}/interchange/${.name}
