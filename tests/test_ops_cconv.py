@@ -213,6 +213,9 @@ def test_bad_options_and_neighbour_lists_are_rejected():
     broken = Neighbors(nb.row_splits, nb.index + 1000, nb.sqdist)
     with pytest.raises(ValueError, match="out of range"):
         cconv_geometry(inp, out, 0.6, broken, ConvOptions())
+    with pytest.raises(RuntimeError, match="out of range"):  # the op itself checks too, never reads past
+        torch.ops.lfcc.cconv_geometry(inp, out, torch.tensor(0.6), broken.index, broken.row_splits, [4, 4, 4],
+                                      "linear", "ball_to_cube_volume_preserving", True, "poly6", False)
 
 
 def test_opcheck_passes_for_every_op():

@@ -47,7 +47,13 @@ void check_neighbors(const at::Tensor& neighbors_index, const at::Tensor& neighb
   const int64_t* rs = neighbors_row_splits.data_ptr<int64_t>();
   TORCH_CHECK(rs[0] == 0 && rs[num_out] == neighbors_index.size(0),
               "neighbors_row_splits must start at 0 and end at len(neighbors_index)");
-  (void)num_inp;
+  for (int64_t q = 0; q < num_out; ++q)
+    TORCH_CHECK(rs[q] <= rs[q + 1], "neighbors_row_splits must not decrease (row ", q, ")");
+  // the kernels index input points with these: out-of-range values must not reach them
+  const int64_t* idx = neighbors_index.data_ptr<int64_t>();
+  for (int64_t p = 0; p < neighbors_index.size(0); ++p)
+    TORCH_CHECK(idx[p] >= 0 && idx[p] < num_inp, "neighbors_index[", p, "] = ", idx[p],
+                " is out of range for ", num_inp, " input points");
 }
 
 namespace {
