@@ -18,18 +18,20 @@ class Stage:
 
 
 STAGES: dict[str, Stage] = {
-    "data": Stage("data", "pipeline.data:run", "stages 1-3 as one tracked pipeline: scenes -> ground truth -> zarr store "
-                  "(`lfcc data verify|export|import`: check a store, HDF5 interchange)", 4),
-    "scenes": Stage("data", "pipeline.scenes.stage:run", "stage 1: sample scene specs (JSON) over the 10 containers", 4),
-    "groundtruth": Stage("data", "pipeline.groundtruth.stage:run", "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene", 4),
-    "shard": Stage("data", "pipeline.store.stage:run", "stage 3: write finished scenes into the versioned zarr store", 4),
-    "train": Stage("train", "pipeline.train:run", "stage 4: train the network (or an ablation / baseline) on the store", 5),
+    "data": Stage("data", "pipeline.data:run", "stages 1-3 as one tracked pipeline: scenes -> ground truth -> "
+                  "zarr store (`lfcc data verify|export|import`: check a store, HDF5 interchange)"),
+    "scenes": Stage("data", "pipeline.scenes.stage:run", "stage 1: sample scene specs (JSON) over the 10 containers"),
+    "groundtruth": Stage("data", "pipeline.groundtruth.stage:run",
+                         "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene"),
+    "shard": Stage("data", "pipeline.store.stage:run", "stage 3: write finished scenes into the versioned zarr store"),
+    "train": Stage("train", "pipeline.train:run", "stage 4: train the network (or an ablation / baseline) on the store"),
     "eval": Stage("eval", None, "stage 5: Table 1/2 metrics, rollouts and timing for a trained model", 6),
     "report": Stage("report", None, "tables (Markdown, LaTeX) and the accuracy-cost plot from tracked runs", 6),
     "rollout": Stage("rollout", None, "roll the learned simulator out on a scene and export it", 7),
     "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 7),
     "bench": Stage("bench", "pipeline.bench.stage:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
-    "demo": Stage("demo", "pipeline.demo:run", "the whole pipeline on the small demo preset (what `make demo` runs)"),
+    "demo": Stage("demo", "pipeline.demo:run",
+                  "the whole pipeline on the small demo preset (what `make demo` runs)"),
 }
 SUBCOMMANDS = {
     ("data", "verify"): Stage("data", "pipeline.store.stage:verify", "check a store"),

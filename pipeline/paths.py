@@ -25,11 +25,6 @@ class Paths:
     def from_config(cls, paths_cfg) -> "Paths":
         return cls(**{k: Path(getattr(paths_cfg, k)).expanduser().absolute() for k in cls.__dataclass_fields__})
 
-    def ensure(self) -> "Paths":
-        for p in (self.root, self.scenes, self.groundtruth, self.dataset, self.checkpoints, self.eval, self.reports, self.mlruns):
-            p.mkdir(parents=True, exist_ok=True)
-        return self
-
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write through a temporary file in the same folder and rename: readers never see half a file."""

@@ -35,12 +35,17 @@ def job_key(spec: SceneSpec, solver: dict) -> str:
     return hashlib.sha256((spec.to_json() + json.dumps(solver, sort_keys=True)).encode()).hexdigest()[:16]
 
 
-def finished(job: Path, key: str) -> dict | None:
+def read_result(job: Path) -> dict | None:
+    """A scene's result.json (written last by the worker or by run_worker), or None."""
     try:
-        result = json.loads((job / "result.json").read_text())
+        return json.loads((job / "result.json").read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return result if result.get("status") == "ok" and result.get("job_key") == key else None
+
+
+def finished(job: Path, key: str) -> dict | None:
+    result = read_result(job)
+    return result if result and result.get("status") == "ok" and result.get("job_key") == key else None
 
 
 def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: float, bar: tqdm) -> dict:

@@ -23,14 +23,6 @@ def load() -> None:
     from pipeline.ops import registration  # noqa: F401  (autograd + fake kernels)
 
 
-def available() -> bool:
-    try:
-        load()
-    except ExtensionMissingError:
-        return False
-    return True
-
-
 def build_info() -> str:
     load()
     import torch

@@ -34,15 +34,6 @@ class ConvOptions:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
 
-    @property
-    def taps_per_neighbor(self) -> int:
-        return 1 if self.interpolation == "nearest" else 8
-
-    @property
-    def num_taps(self) -> int:
-        kz, ky, kx = self.kernel_size
-        return kz * ky * kx
-
 
 class Neighbors(NamedTuple):
     """CSR neighbour lists: row q holds index[row_splits[q]:row_splits[q+1]]."""

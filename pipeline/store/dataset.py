@@ -90,7 +90,3 @@ class WindowDataset(torch.utils.data.IterableDataset):
         while buffer:
             yield self.sample(buffer.pop(int(rng.integers(len(buffer)))), rng)
 
-
-def collate_list(batch: list[dict]) -> list[dict]:
-    """Scenes have different particle counts: a batch is a list (as the reference trains)."""
-    return batch

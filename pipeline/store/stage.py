@@ -8,18 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import tracking
-from pipeline.groundtruth.stage import job_dir
+from pipeline.groundtruth.stage import job_dir, read_result
 from pipeline.scenes.stage import load_index
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
 from pipeline.versions import versions
-
-
-def _result(job: Path) -> dict | None:
-    try:
-        return json.loads((job / "result.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
 
 
 def shard(cfg, tr) -> Store:
@@ -28,7 +21,7 @@ def shard(cfg, tr) -> Store:
     written = 0
     for spec in load_index(cfg):
         job = job_dir(cfg, spec.scene_id)
-        result = _result(job)
+        result = read_result(job)
         entry = store.manifest()["scenes"].get(spec.scene_id, {})
         if result and result["status"] == "ok":
             if store.is_complete(spec.scene_id) and entry.get("job_key") == result.get("job_key"):
@@ -39,9 +32,8 @@ def shard(cfg, tr) -> Store:
                      "solver_scene": json.loads((job / "scene.json").read_text()),
                      "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
                      "solver_threads": solver["threads"], "fps": spec.fps}
-            store.write_scene(spec.scene_id, spec.split, arrays, attrs, d.frames_per_chunk)
-            store.set_status(spec.scene_id, {**store.manifest()["scenes"][spec.scene_id],
-                                             "job_key": result.get("job_key")})
+            store.write_scene(spec.scene_id, spec.split, arrays, attrs, d.frames_per_chunk,
+                              {"job_key": result.get("job_key")})
             written += 1
         elif not store.is_complete(spec.scene_id):
             status = "failed" if result else "missing"

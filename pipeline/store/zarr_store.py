@@ -94,7 +94,7 @@ class Store:
                       if e.get("status") == status and (split is None or e.get("split") == split))
 
     def write_scene(self, scene_id: str, split: str, arrays: dict[str, np.ndarray], attrs: dict[str, Any],
-                    frames_per_chunk: int) -> None:
+                    frames_per_chunk: int, manifest_extra: dict[str, Any] | None = None) -> None:
         """Write into .staging, then rename into scenes/: visible only when complete."""
         tmp = self.staging / scene_id
         shutil.rmtree(tmp, ignore_errors=True)
@@ -124,7 +124,8 @@ class Store:
             pass
         self.set_status(scene_id, {"split": split, "status": "complete", "frames": int(arrays["positions"].shape[0]),
                                    "particles": int(arrays["positions"].shape[1]),
-                                   "boundary_particles": int(arrays["boundary_points"].shape[0])})
+                                   "boundary_particles": int(arrays["boundary_points"].shape[0]),
+                                   **(manifest_extra or {})})
 
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
