@@ -1,4 +1,5 @@
-# lfcc demo (make demo): the whole pipeline on the small demo preset.
+# lfcc demo (make demo): the whole pipeline on the small demo preset: data, then each
+# experiment trained and evaluated, then Table 1 and Table 2.
 defaults:
   - schema_demo
   - common
@@ -6,9 +7,9 @@ defaults:
   - solver: default
   - dataset: demo
   - model: cconv
-  - train: default
+  - train: demo
   - eval: default
-  - experiment: demo
   - _self_
 
 stage: demo
+experiments: [default, ablation_no_window, ablation_no_interpolation, ablation_naive_loss]

@@ -1,8 +1,12 @@
-# lfcc report: tables and plots from the tracked runs.
+# lfcc report: Table 1 / 2 (Markdown, LaTeX) from the evaluated runs in MLflow, and the
+# accuracy-cost plot (`lfcc report +sweep=accuracy_cost` runs the sweep first).
 defaults:
   - schema_report
   - common
+  - dataset: default
   - _self_
 
 stage: report
-sweep: null
+report:
+  dataset: null
+  split: test

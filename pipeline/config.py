@@ -334,8 +334,48 @@ class EvalStageConfig(TrainStageConfig):
 
 
 @dataclass
+class SweepConfig:
+    """`lfcc report +sweep=accuracy_cost`: error against time per frame, learned models and DFSPH settings."""
+
+    name: str = "accuracy_cost"
+    # lfcc train overrides for every learned point (e.g. [train=demo] or [train.iterations=5000])
+    train_overrides: list[str] = field(default_factory=list)
+    # label -> lfcc train/eval overrides of one learned model
+    learned: dict[str, list[str]] = field(default_factory=dict)
+    # label -> solver settings changed from the data set's own (SolverConfig keys)
+    solver: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the tight-tolerance run every point is compared with
+    reference: dict[str, Any] = field(default_factory=lambda: {"time_step": "fixed", "dt": 0.0005,
+                                                               "max_error": 0.01, "max_error_v": 0.01})
+    max_scenes: int = 1
+    repeats: int = 3  # DFSPH runs per setting and scene: the time is their median
+    effects: bool = True
+
+    def __post_init__(self) -> None:
+        _positive("report.sweep.max_scenes", self.max_scenes)
+        _positive("report.sweep.repeats", self.repeats)
+        for label, changes in {"reference": self.reference, **self.solver}.items():
+            unknown = set(changes) - set(SolverConfig.__dataclass_fields__)
+            if unknown:
+                raise ConfigError(f"report.sweep.solver.{label}: unknown solver keys {sorted(unknown)}; "
+                                  f"SolverConfig accepts: {', '.join(SolverConfig.__dataclass_fields__)}")
+            SolverConfig(**changes)  # range checks, naming the key
+
+
+@dataclass
+class ReportConfig:
+    dataset: Optional[str] = None  # "<name>-v<version>" of the evaluated runs; None: that of the newest eval
+    split: str = "test"
+    sweep: Optional[SweepConfig] = None
+
+    def __post_init__(self) -> None:
+        _choice("report.split", self.split, ("train", "valid", "test"))
+
+
+@dataclass
 class ReportStageConfig(_Common):
-    sweep: Optional[str] = None
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)  # the store a sweep runs on
+    report: ReportConfig = field(default_factory=ReportConfig)
 
 
 @dataclass
@@ -347,6 +387,9 @@ class BenchStageConfig(DataStageConfig):
 @dataclass
 class DemoStageConfig(EvalStageConfig):
     solver: SolverConfig = field(default_factory=SolverConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
+    # the models the demo trains and evaluates (conf/experiment/ names)
+    experiments: list[str] = field(default_factory=lambda: ["default"])
 
 
 SCHEMAS = {

@@ -1,7 +1,15 @@
-"""`lfcc demo` (make demo): the whole pipeline on the small demo preset, one parent MLflow run."""
+"""`lfcc demo` (make demo): the whole pipeline on the small demo preset, one parent MLflow run.
+
+Data (scenes, ground truth, store), then for each of demo's experiments a training and
+an evaluation run, then the report's Table 1 and Table 2 from those runs.
+"""
 from __future__ import annotations
 
-from pipeline import data, tracking, train
+from omegaconf import OmegaConf
+
+from pipeline import config, data, tracking, train
+from pipeline.evaluate import stage as evaluate
+from pipeline.report import stage as report
 from pipeline.store.zarr_store import Store
 
 
@@ -14,10 +22,29 @@ def store_table(store: Store) -> str:
     return "\n".join(lines)
 
 
+def experiment_config(experiment: str):
+    """demo's config with one experiment applied, as `lfcc demo +experiment=<name>` would compose it."""
+    from hydra import compose
+    from hydra.core.hydra_config import HydraConfig
+
+    try:
+        user = list(HydraConfig.get().overrides.task)
+    except ValueError:  # not under a Hydra app
+        user = []
+    cfg = compose(config_name="demo", overrides=[*user, f"+experiment={experiment}"])
+    config.validate(cfg)
+    return cfg
+
+
 def run(cfg):
     with tracking.stage_run(cfg, "demo"):
         store = data.run(cfg)
         print(f"\nDemo store {store.path}:\n{store_table(store)}\n")
-        model = train.run(cfg)
-    print(f"\nDemo model {model}. Evaluation (Table 1 / 2) is not built yet (issue #6).")
-    return model
+        for name in cfg.experiments:
+            print(f"\n== demo: experiment {name}: train, then eval ==")
+            variant = experiment_config(name)
+            train.run(variant)
+            evaluate.run(variant)
+        report_cfg = OmegaConf.merge(cfg, {"report": {"dataset": f"{cfg.dataset.name}-v{cfg.dataset.version}"}})
+        print("\n== demo: report ==")
+        return report.run(report_cfg)

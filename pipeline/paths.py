@@ -39,3 +39,9 @@ def atomic_write_text(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def model_dir(cfg, run_name: str | None = None) -> Path:
+    """Where `lfcc train` keeps a run's checkpoints: <checkpoints>/<dataset>-v<version>/<run name or default>."""
+    name = run_name or cfg.tracking.run_name or "default"
+    return Paths.from_config(cfg.paths).checkpoints / f"{cfg.dataset.name}-v{cfg.dataset.version}" / name

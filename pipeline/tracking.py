@@ -115,32 +115,42 @@ def _experiment_id(name: str, paths: Paths) -> str:
     return mlflow.create_experiment(name, artifact_location=paths.mlruns.as_uri())
 
 
-@contextlib.contextmanager
-def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None) -> Iterator[Run]:
-    """An MLflow run for one stage (nested when a run is already active)."""
+def _connect(cfg: DictConfig) -> Paths:
+    import mlflow
+
     paths = Paths.from_config(cfg.paths)
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    paths.root.mkdir(parents=True, exist_ok=True)
+    user_uri = os.environ.get("MLFLOW_TRACKING_URI")
+    mlflow.set_tracking_uri(tracking_uri(cfg.tracking, paths))
+    if user_uri is None:  # mlflow exports the URI to the environment; keep it from leaking into later runs
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    return paths
+
+
+@contextlib.contextmanager
+def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None, parent_run_id: str | None = None,
+              tags: dict[str, Any] | None = None) -> Iterator[Run]:
+    """An MLflow run for one stage: nested under the active run if any, else under parent_run_id if given."""
     tcfg = cfg.tracking
     if not tcfg.enabled:
         yield Run(None, tcfg.metric_batch)
         return
     import mlflow
 
-    logging.getLogger("alembic").setLevel(logging.WARNING)
-    paths.root.mkdir(parents=True, exist_ok=True)
-    user_uri = os.environ.get("MLFLOW_TRACKING_URI")
-    mlflow.set_tracking_uri(tracking_uri(tcfg, paths))
-    if user_uri is None:  # mlflow exports the URI to the environment; keep it from leaking into later runs
-        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    paths = _connect(cfg)
     nested = mlflow.active_run() is not None
     if not nested:
         mlflow.set_experiment(experiment_id=_experiment_id(tcfg.experiment, paths))
+    if nested or not (parent_run_id and _run_exists(parent_run_id)):
+        parent_run_id = None
     name = run_name or tcfg.run_name or stage
-    with mlflow.start_run(run_name=name, nested=nested) as active:
+    with mlflow.start_run(run_name=name, nested=nested, parent_run_id=parent_run_id) as active:
         run = Run(active.info.run_id, tcfg.metric_batch)
         resolved = OmegaConf.to_container(cfg, resolve=True)
         run.log_params(_flatten(resolved))
         run.log_text(OmegaConf.to_yaml(resolved), "config.yaml")
-        run.set_tags({"lfcc.stage": stage, **{f"version.{k}": v for k, v in versions().items()}})
+        run.set_tags({"lfcc.stage": stage, **(tags or {}), **{f"version.{k}": v for k, v in versions().items()}})
         try:
             yield run
         except BaseException:
@@ -149,3 +159,62 @@ def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None) -> Itera
             raise
         run.flush()
         mlflow.set_tag("lfcc.status", "finished")
+
+
+def _run_exists(run_id: str) -> bool:
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    try:
+        return MlflowClient().get_run(run_id).info.lifecycle_stage == "active"
+    except MlflowException:
+        return False
+
+
+def log_to_run(cfg: DictConfig, run_id: str | None, metrics: dict[str, float], artifacts: list[Path] = (),
+               artifact_path: str | None = None) -> bool:
+    """Add metrics and artifacts to an existing run (a model's training run); False if there is no such run."""
+    if not (cfg.tracking.enabled and run_id):
+        return False
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    _connect(cfg)
+    if not _run_exists(run_id):
+        return False
+    client = MlflowClient()
+    now = int(time.time() * 1000)
+    client.log_batch(run_id, metrics=[Metric(k, float(v), now, 0) for k, v in metrics.items()])
+    for path in artifacts:
+        client.log_artifact(run_id, str(path), artifact_path)
+    return True
+
+
+def download_artifact(cfg: DictConfig, run_id: str, artifact: str, dst: Path) -> Path:
+    """One artifact of a run, copied to dst (a folder); raises FileNotFoundError naming the run."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    _connect(cfg)
+    dst.mkdir(parents=True, exist_ok=True)
+    try:
+        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=artifact, dst_path=str(dst)))
+    except (MlflowException, OSError) as err:
+        uri = tracking_uri(cfg.tracking, Paths.from_config(cfg.paths))
+        raise FileNotFoundError(f"run {run_id} has no artifact {artifact!r} in {uri}: {err}") from None
+
+
+def find_runs(cfg: DictConfig, stage: str) -> list[dict]:
+    """Finished runs of one stage in the configured experiment, newest first: run_id, name, tags, metrics."""
+    if not cfg.tracking.enabled:
+        return []
+    import mlflow
+
+    _connect(cfg)
+    exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
+    if exp is None:
+        return []
+    runs = mlflow.search_runs([exp.experiment_id], output_format="list", order_by=["attributes.start_time DESC"],
+                              filter_string=f"tags.`lfcc.stage` = '{stage}' and tags.`lfcc.status` = 'finished'")
+    return [{"run_id": r.info.run_id, "name": r.info.run_name, "tags": dict(r.data.tags),
+             "metrics": dict(r.data.metrics), "start_time": r.info.start_time} for r in runs]

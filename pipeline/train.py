@@ -21,18 +21,14 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint
 from pipeline.model.factory import build_model
 from pipeline.model.integrate import step
 from pipeline.model.loss import position_loss
-from pipeline.paths import Paths
+from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
 
-FORMAT, VERSION = "lfcc.checkpoint", 1
 LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
-
-
-class CheckpointError(ValueError):
-    pass
 
 
 def lr_factor(iteration: int, total: int, schedule: str) -> float:
@@ -82,8 +78,8 @@ class Batches:
         return batch
 
 
-def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batches, cfg) -> None:
-    state = {"format": FORMAT, "version": VERSION, "iteration": iteration, "model": model.state_dict(),
+def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batches, cfg, run_id: str | None) -> None:
+    state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration, "model": model.state_dict(),
              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
              "taken": batches.taken, "torch_rng": torch.get_rng_state(),
              "config": OmegaConf.to_yaml(cfg, resolve=True)}
@@ -91,27 +87,6 @@ def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batc
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(state, tmp)
     os.replace(tmp, path)
-
-
-def load_checkpoint(path: Path) -> dict:
-    """A checkpoint written by save_checkpoint; weights_only=True, so nothing is unpickled."""
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
-        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not an lfcc checkpoint (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
-    if state.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {state.get('version')} is not supported (expected {VERSION})")
-    missing = {"model", "optimizer", "scheduler", "iteration", "epoch", "taken"} - set(state)
-    if missing:
-        raise CheckpointError(f"{path}: checkpoint lacks {sorted(missing)}")
-    return state
-
-
-def checkpoint_dir(cfg) -> Path:
-    name = cfg.tracking.run_name or "default"
-    return Paths.from_config(cfg.paths).checkpoints / f"{cfg.dataset.name}-v{cfg.dataset.version}" / name
 
 
 def _distributed() -> tuple[int, int]:
@@ -147,7 +122,7 @@ def train(cfg, run) -> Path:
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, t.iterations, t.lr_schedule))
     data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=t.shuffle_buffer, seed=t.seed,
                          shard=(rank, world))
-    ckdir = checkpoint_dir(cfg)
+    ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
     start, epoch, taken = 0, 0, 0
     if last.exists():
@@ -194,12 +169,12 @@ def train(cfg, run) -> Path:
         if rank == 0 and valid is not None and (it + 1) % t.validate_every == 0:
             run.log_metrics(validation_errors(model, valid, device), step=it + 1)
         if rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations):
-            save_checkpoint(last, model, opt, sched, it + 1, batches, cfg)
+            save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id)
     bar.close()
     final = ckdir / "model.pt"
     if rank == 0:
         if not last.exists():
-            save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg)
+            save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg, run.run_id)
         torch.save(model.state_dict(), final.with_suffix(".tmp"))
         os.replace(final.with_suffix(".tmp"), final)
         if valid is not None:

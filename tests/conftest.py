@@ -39,3 +39,17 @@ def tiny_data(tmp_path_factory):
     r = run_lfcc("data", *TINY, root=root, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return root, Store(root / "dataset" / "demo-v1.zarr")
+
+
+@pytest.fixture(scope="session")
+def evaluated(tiny_data, tmp_path_factory):
+    """A model trained for 2 iterations on the tiny store and evaluated by `lfcc eval`: (root, store)."""
+    _, store = tiny_data
+    root = tmp_path_factory.mktemp("evaluated") / "out"
+    common = [f"dataset.store={store.path}", "dataset.name=tiny"]
+    r = run_lfcc("train", *common, "train.iterations=2", "train.batch_size=1", "train.shuffle_buffer=4",
+                 "train.validate_every=100", root=root)
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = run_lfcc("eval", *common, "eval.timing_repeats=2", root=root)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return root, store, r.stdout

@@ -74,3 +74,26 @@ def test_out_of_range_values_name_the_key(override, key):
     primary = "train" if override.lstrip("+").startswith("model") else "data"
     with pytest.raises(config.ConfigError, match=key.replace(".", "\\.")):
         config.validate(composed(primary, [override]))
+
+
+@pytest.mark.parametrize("sweep", sorted(p.stem for p in (CONF_DIR / "sweep").glob("*.yaml")))
+def test_every_sweep_composes(sweep):
+    cfg = config.validate(composed("report", [f"+sweep={sweep}"]))
+    assert cfg.report.sweep.learned and cfg.report.sweep.solver
+
+
+def test_sweep_points_can_be_added_and_bad_solver_keys_are_named():
+    cfg = composed("report", ["+sweep=smoke", '+report.sweep.learned.wide=["model.channels=[64,64,64,3]"]',
+                              "+report.sweep.solver.tight={max_error:0.01}"])
+    assert set(cfg.report.sweep.learned) == {"tiny", "wide"} and set(cfg.report.sweep.solver) == {"dataset", "loose",
+                                                                                                   "tight"}
+    with pytest.raises(config.ConfigError, match="report.sweep.solver.bad.*max_eror"):
+        config.validate(composed("report", ["+sweep=smoke", "+report.sweep.solver.bad={max_eror:1}"]))
+    with pytest.raises(config.ConfigError, match="solver.dt"):
+        config.validate(composed("report", ["+sweep=smoke", "+report.sweep.solver.bad={dt:-1}"]))
+
+
+def test_demo_trains_the_default_model_and_the_three_ablations():
+    assert composed("demo").experiments == ["default", "ablation_no_window", "ablation_no_interpolation",
+                                            "ablation_naive_loss"]
+    assert composed("demo", ["+experiment=ablation_no_window"]).train.iterations == 300  # demo's train preset kept

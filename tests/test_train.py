@@ -17,7 +17,8 @@ from pipeline.model.dlf_weights import WeightsError, from_dlf, load_dlf_file, to
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR
 from pipeline.store.dataset import WindowDataset
-from pipeline.train import CheckpointError, LOSS_SCALE, lr_factor, load_checkpoint, sample_loss
+from pipeline.model.checkpoint import CheckpointError, load_checkpoint
+from pipeline.train import LOSS_SCALE, lr_factor, sample_loss
 
 config.register()
 

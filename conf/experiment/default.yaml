@@ -1,5 +1,7 @@
 # @package _global_
-# The paper's network with the reference training recipe.
+# The paper's network (Table 1 "Ours"), trained with whatever train preset is chosen.
 defaults:
   - override /model: cconv
-  - override /train: default
+
+tracking:
+  run_name: default

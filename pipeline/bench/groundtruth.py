@@ -17,6 +17,7 @@ from pipeline import tracking
 from pipeline.bench.timing import machine, write_results
 from pipeline.groundtruth.stage import run_worker
 from pipeline.scenes import sampling
+from pipeline.scenes.spec import SceneSpec
 
 VARIANTS = [
     ("none", None, None),
@@ -30,13 +31,12 @@ VARIANTS = [
 ]
 
 
-def effect_costs(cfg, out: Path) -> list[dict]:
-    sid, split, seed, _ = sampling.dataset_plan(cfg.dataset)[0]
-    base = sampling.sample_scene(cfg.scene, sid, split, seed, cfg.dataset.duration, cfg.dataset.fps)
-    solver = {**OmegaConf.to_container(cfg.solver, resolve=True), "threads": 1}
+def effect_costs(base: SceneSpec, solver: dict, out: Path) -> list[dict]:
+    """The scene `base` with no effects, then with each effect method alone (solver single-threaded)."""
+    solver = {**solver, "threads": 1}
     rows = []
     for effect, method, params in tqdm(VARIANTS, desc="effects", unit="run"):
-        spec = sampling.SceneSpec.from_dict(json.loads(base.to_json()))
+        spec = SceneSpec.from_dict(json.loads(base.to_json()))
         spec.effects = {k: None for k in ("viscosity", "surface_tension", "vorticity", "drag")}
         if method:
             spec.effects[effect] = {"method": method, **params}
@@ -44,7 +44,7 @@ def effect_costs(cfg, out: Path) -> list[dict]:
         job = out / "jobs" / name
         job.mkdir(parents=True, exist_ok=True)
         bar = tqdm(total=spec.num_frames, desc=name, unit="frame", leave=False)
-        result = run_worker(job, spec, solver, name, cfg.solver.timeout_s, bar)
+        result = run_worker(job, spec, solver, name, solver["timeout_s"], bar)
         bar.close()
         rows.append({"effect": effect, "method": method or "-", "status": result["status"],
                      "particles": result.get("particles"), "wall_s_per_sim_s": result.get("wall_s_per_sim_s")})
@@ -66,7 +66,9 @@ def markdown(rows: list[dict]) -> str:
 def run(cfg) -> Path:
     out = Path(cfg.bench.output)
     with tracking.stage_run(cfg, "bench-groundtruth") as tr:
-        rows = effect_costs(cfg, out)
+        sid, split, seed, _ = sampling.dataset_plan(cfg.dataset)[0]
+        base = sampling.sample_scene(cfg.scene, sid, split, seed, cfg.dataset.duration, cfg.dataset.fps)
+        rows = effect_costs(base, OmegaConf.to_container(cfg.solver, resolve=True), out)
         for k, r in enumerate(rows):
             if r["wall_s_per_sim_s"]:
                 tr.log_metric(f"cost_{r['effect']}_{r['method']}", r["wall_s_per_sim_s"])

@@ -80,14 +80,13 @@ def simulate(job: Path) -> dict:
     out["boundary_points"], out["boundary_normals"] = points, normals
     for name in ARRAYS:
         save_array(job / f"{name}.npy", out[name])
-    flat = out["positions"].reshape(-1, 3)
-    outside = ~container.inside(flat, margin=-spec.particle_radius)
     compression = np.clip(out["density"][1:] / spec.density - 1, 0, None).mean(1)
     return {"status": "ok", "scene_id": spec.scene_id, "particles": n, "frames": frames,
             "boundary_particles": len(points), "solver_s": solver_s, "setup_s": float(stamps[1] - start),
             "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
-            "fraction_outside": float(outside.mean()), "solver_methods": active,
+            "fraction_outside": containers.fraction_outside(container, out["positions"], spec.particle_radius),
+            "solver_methods": active,
             "threads": int(solver.threads)}
 
 

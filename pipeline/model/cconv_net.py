@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from pipeline.ops import ContinuousConv, ConvOptions, Geometry, cconv_geometry, radius_search
+from pipeline.ops import ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search
 
 
 @dataclass(frozen=True)
@@ -68,10 +68,15 @@ class CConvNet(nn.Module):
         self.conv2, self.dense2 = conv(c1, c2), xavier_linear(c1, c2)
         self.conv3, self.dense3 = conv(c2, c3), xavier_linear(c2, c3)
 
+    def neighbor_search(self, pos: torch.Tensor, box: torch.Tensor) -> tuple[Neighbors, Neighbors]:
+        """Fluid and boundary neighbours of every fluid particle within the filter radius."""
+        radius = 0.5 * self.shape.extent
+        return (radius_search(pos, pos, radius, ignore_query_point=True, backend=self.backend),
+                radius_search(box, pos, radius, ignore_query_point=True, backend=self.backend))
+
     def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
-        radius, opts = 0.5 * self.shape.extent, self.shape.options
-        nb_fluid = radius_search(pos, pos, radius, ignore_query_point=True, backend=self.backend)
-        nb_box = radius_search(box, pos, radius, ignore_query_point=True, backend=self.backend)
+        opts = self.shape.options
+        nb_fluid, nb_box = self.neighbor_search(pos, box)
         return StepGeometry(cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend),
                             cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
 

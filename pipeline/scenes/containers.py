@@ -89,6 +89,12 @@ class Container:
 CONTAINERS = {name: Container(name) for name in FLOORS}
 
 
+def fraction_outside(container: Container, points: np.ndarray, tolerance: float) -> float:
+    """Share of points [..., 3] not inside the container, allowing `tolerance` past its walls."""
+    flat = np.asarray(points).reshape(-1, 3)
+    return float((~container.inside(flat, margin=-tolerance)).mean()) if len(flat) else 0.0
+
+
 def get(name: str) -> Container:
     if name not in CONTAINERS:
         raise ValueError(f"unknown container {name!r}; choose one of: {', '.join(CONTAINERS)}")

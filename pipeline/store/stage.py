@@ -15,6 +15,17 @@ from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
 from pipeline.versions import versions
 
 
+def write_job(store: Store, spec, job: Path, result: dict, frames_per_chunk: int) -> None:
+    """One finished ground-truth job (its .npy frames, spec and solver settings) into the store."""
+    arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
+    solver = json.loads((job / "solver.json").read_text())
+    attrs = {"spec": json.loads(spec.to_json()), "solver": solver,
+             "solver_scene": json.loads((job / "scene.json").read_text()),
+             "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
+             "solver_threads": solver["threads"], "fps": spec.fps}
+    store.write_scene(spec.scene_id, spec.split, arrays, attrs, frames_per_chunk, {"job_key": result.get("job_key")})
+
+
 def shard(cfg, tr) -> Store:
     d = cfg.dataset
     store = Store(d.store).create(d.name, d.version)
@@ -26,14 +37,7 @@ def shard(cfg, tr) -> Store:
         if result and result["status"] == "ok":
             if store.is_complete(spec.scene_id) and entry.get("job_key") == result.get("job_key"):
                 continue  # finished on an earlier run
-            arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
-            solver = json.loads((job / "solver.json").read_text())
-            attrs = {"spec": json.loads(spec.to_json()), "solver": solver,
-                     "solver_scene": json.loads((job / "scene.json").read_text()),
-                     "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
-                     "solver_threads": solver["threads"], "fps": spec.fps}
-            store.write_scene(spec.scene_id, spec.split, arrays, attrs, d.frames_per_chunk,
-                              {"job_key": result.get("job_key")})
+            write_job(store, spec, job, result, d.frames_per_chunk)
             written += 1
         elif not store.is_complete(spec.scene_id):
             status = "failed" if result else "missing"

@@ -1,0 +1,1 @@
+"""Stage 5: `lfcc eval`, the paper's Table 1/2 protocol, rollouts and timing (NOTES §6)."""

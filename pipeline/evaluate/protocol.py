@@ -1,0 +1,170 @@
+"""The evaluation protocol on one test scene (NOTES §6), with no off-by-one.
+
+- two-step errors: from ground truth at frame f, predict f+1 and, from that
+  prediction, f+2; compare each with ground truth at the same frame;
+- rollout: from frame 0, prediction k is compared with ground truth frame k;
+- timing: one learned step (neighbour search included) and the neighbour search alone.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.evaluate import metrics
+from pipeline.model.integrate import correct, predict, step
+from pipeline.scenes import containers
+from pipeline.store.zarr_store import Store
+
+
+@dataclass
+class Scene:
+    scene_id: str
+    positions: np.ndarray  # [F, N, 3]
+    velocities: np.ndarray  # [F, N, 3]
+    box: torch.Tensor  # boundary points [B, 3]
+    box_normals: torch.Tensor
+    viscosity: float
+    container: containers.Container
+    particle_radius: float
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.positions)
+
+    def state(self, frame: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+        return (torch.from_numpy(self.positions[frame]).to(device), torch.from_numpy(self.velocities[frame]).to(device))
+
+
+def load_scene(store: Store, scene_id: str, device) -> Scene:
+    g = store.open_scene(scene_id)
+    spec = g.attrs["spec"]
+    visc = (spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0)
+    return Scene(scene_id, g["positions"][...], g["velocities"][...],
+                 torch.from_numpy(g["boundary_points"][...]).to(device),
+                 torch.from_numpy(g["boundary_normals"][...]).to(device), float(visc),
+                 containers.get(spec["container"]), float(spec["particle_radius"]))
+
+
+def stride_frames(num_frames: int, stride: int) -> list[int]:
+    """Table 1: every stride-th frame that has two ground-truth frames after it."""
+    return list(range(0, num_frames - 2, stride))
+
+
+def end_frames(num_frames: int, count: int) -> list[int]:
+    """Table 2's sequence end: the last `count` frames that have two ground-truth frames after them."""
+    return list(range(max(0, num_frames - 2 - count), num_frames - 2))
+
+
+class Stepper:
+    """The model's step with the scene's boundary and viscosity fixed; `sync` for honest GPU timing."""
+
+    def __init__(self, model, scene: Scene, device):
+        self.model, self.scene, self.device = model, scene, device
+        self.viscosity = (torch.tensor(scene.viscosity, device=device) if model.shape.use_viscosity else None)
+
+    def __call__(self, pos, vel):
+        p, v, _ = step(self.model, pos, vel, self.scene.box, self.scene.box_normals, self.viscosity)
+        return p, v
+
+    def search(self, pos, vel):
+        """The step's neighbour search alone: fluid-fluid and boundary-fluid at x*."""
+        pos_star, _ = predict(pos, vel)
+        return self.model.neighbor_search(pos_star, self.scene.box)
+
+    def sync(self) -> None:
+        if torch.device(self.device).type == "cuda":
+            torch.cuda.synchronize()
+
+
+class GravityOnly(Stepper):
+    """The baseline with no network: the step's integrator alone (Δx = 0), what a model must beat."""
+
+    def __init__(self, scene: Scene, device):
+        self.scene, self.device = scene, device
+
+    def __call__(self, pos, vel):
+        pos_star, _ = predict(pos, vel)
+        return correct(pos, pos_star, torch.zeros_like(pos_star))
+
+
+def _finite(*tensors: torch.Tensor) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+@torch.no_grad()
+def two_step_errors(stepper: Stepper, frames: list[int]) -> list[dict]:
+    scene, rows = stepper.scene, []
+    for f in frames:
+        pos, vel = scene.state(f, stepper.device)
+        p1, v1 = stepper(pos, vel)
+        gt1, _ = scene.state(f + 1, stepper.device)
+        gt2, _ = scene.state(f + 2, stepper.device)
+        if not _finite(p1, v1):  # a diverged step: counted as nan, not stepped from
+            rows.append({"scene": scene.scene_id, "frame": f, "n1_mm": math.nan, "n2_mm": math.nan})
+            continue
+        p2, _ = stepper(p1, v1)
+        rows.append({"scene": scene.scene_id, "frame": f, "n1_mm": metrics.mean_distance_mm(p1, gt1),
+                     "n2_mm": metrics.mean_distance_mm(p2, gt2)})
+    return rows
+
+
+def _cloud_metrics(pred: torch.Tensor, gt: torch.Tensor, particle_radius: float) -> dict:
+    rho_pred = metrics.relative_density(pred, particle_radius)
+    rho_gt = metrics.relative_density(gt, particle_radius)
+    return {"chamfer_mm": metrics.chamfer_mm(pred, gt), "compression_pred": metrics.compression(rho_pred),
+            "compression_gt": metrics.compression(rho_gt), "density_error": float((rho_pred - rho_gt).abs().mean())}
+
+
+@torch.no_grad()
+def rollout(stepper: Stepper, cloud_every: int, horizons: list[int]) -> tuple[list[dict], int | None, list[float]]:
+    """Roll out from frame 0 to the last frame: (rows per frame, first non-finite frame, step times in ms).
+
+    Chamfer and density, which need a neighbour search of their own, are computed every
+    `cloud_every` frames and at the horizons. A non-finite prediction ends the rollout.
+    """
+    scene, rows, step_ms = stepper.scene, [], []
+    pos, vel = scene.state(0, stepper.device)
+    for k in range(1, scene.num_frames):
+        stepper.sync()
+        t0 = time.perf_counter()
+        pos, vel = stepper(pos, vel)
+        stepper.sync()
+        step_ms.append(1e3 * (time.perf_counter() - t0))
+        if not _finite(pos, vel):
+            return rows, k, step_ms
+        gt_pos, gt_vel = scene.state(k, stepper.device)
+        ke_pred, ke_gt = metrics.kinetic_energy(vel), metrics.kinetic_energy(gt_vel)
+        row = {"scene": scene.scene_id, "frame": k, "error_mm": metrics.mean_distance_mm(pos, gt_pos),
+               "ke_pred": ke_pred, "ke_gt": ke_gt, "ke_error": abs(ke_pred - ke_gt),
+               "outside": containers.fraction_outside(scene.container, pos.cpu().numpy(), scene.particle_radius)}
+        if k % cloud_every == 0 or k in horizons:
+            row |= _cloud_metrics(pos, gt_pos, scene.particle_radius)
+        rows.append(row)
+    return rows, None, step_ms
+
+
+def _median_ms(fn, sync, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        sync()
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+@torch.no_grad()
+def timing(stepper: Stepper, frame: int, repeats: int) -> dict:
+    """Median wall time of one frame's inference (search included) and of its neighbour search alone."""
+    pos, vel = stepper.scene.state(frame, stepper.device)
+    return {"inference_ms": _median_ms(lambda: stepper(pos, vel), stepper.sync, repeats),
+            "nns_ms": _median_ms(lambda: stepper.search(pos, vel), stepper.sync, repeats),
+            "particles": int(len(pos)), "frame": frame}

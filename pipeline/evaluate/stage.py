@@ -1,0 +1,221 @@
+"""`lfcc eval`: a trained model on a store's split, as in the paper's Tables 1 and 2, plus rollouts.
+
+Results go to <eval>/<dataset>-v<version>/<model>/<split>/ (metrics.json, nstep.csv,
+rollout.csv, tables.md), to an MLflow eval run nested under the model's training run,
+and as eval_<split>_* metrics on the training run itself.
+"""
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+
+from pipeline import tables, tracking
+from pipeline.bench.timing import machine
+from pipeline.evaluate import protocol
+from pipeline.model.checkpoint import CheckpointError, TrainedModel, trained_model
+from pipeline.paths import Paths, atomic_write_text, model_dir
+from pipeline.store.zarr_store import Store
+
+EXIT_INPUT = 2
+BASELINES = ("baseline", "baseline_end")
+HORIZON_KEYS = ("error_mm", "chamfer_mm", "density_error", "compression_pred", "compression_gt", "ke_error", "outside")
+
+
+class EvalInputError(ValueError):
+    """Something eval was pointed at is missing or wrong; the message says what and how to fix it."""
+
+
+def resolve_checkpoint(cfg) -> Path:
+    """eval.checkpoint: null (this config's training run), a file, or runs:/<mlflow run id>."""
+    ref = cfg.eval.checkpoint
+    if ref is None:
+        path = model_dir(cfg) / "last.pt"
+        if not path.exists():
+            raise EvalInputError(f"no checkpoint at {path}: train this model first (`lfcc train` with the same "
+                                 f"dataset and experiment), or set eval.checkpoint=PATH or "
+                                 f"eval.checkpoint=runs:/RUN_ID")
+        return path
+    if str(ref).startswith("runs:/"):
+        run_id = str(ref)[len("runs:/"):].strip("/").split("/")[0]
+        dst = Paths.from_config(cfg.paths).eval / "downloads" / run_id
+        try:
+            return tracking.download_artifact(cfg, run_id, "checkpoints/last.pt", dst)
+        except FileNotFoundError as err:
+            raise EvalInputError(str(err)) from None
+    path = Path(ref).expanduser()
+    if not path.is_file():
+        raise EvalInputError(f"eval.checkpoint={ref}: no such file (give a last.pt written by `lfcc train`)")
+    return path
+
+
+def test_scenes(cfg) -> tuple[Store, list[str]]:
+    store = Store(cfg.dataset.store)
+    try:
+        scenes = store.scenes(cfg.eval.split)
+    except (OSError, ValueError) as err:
+        raise EvalInputError(f"cannot read the store {store.path} ({err}); build it with `lfcc data` "
+                             f"(dataset={cfg.dataset.name})") from None
+    if not scenes:
+        raise EvalInputError(f"{store.path} has no complete scenes in split {cfg.eval.split!r}; build the store "
+                             f"with `lfcc data` or choose eval.split=train|valid|test")
+    return store, scenes[:cfg.eval.max_scenes] if cfg.eval.max_scenes else scenes
+
+
+def store_label(store: Store) -> str:
+    """<dataset>-v<version> as the store itself records it (a sweep's reference store has its own)."""
+    m = store.manifest()
+    return f"{m['dataset']}-v{m['dataset_version']}"
+
+
+def _mean(values) -> float | None:
+    values = list(values)
+    return sum(values) / len(values) if values else None
+
+
+def evaluate_scene(model, store: Store, scene_id: str, ecfg, device) -> dict:
+    scene = protocol.load_scene(store, scene_id, device)
+    stepper = protocol.Stepper(model, scene, device)
+    frames = scene.num_frames
+    rows, first_nonfinite, step_ms = protocol.rollout(stepper, ecfg.init_stride, list(ecfg.horizons))
+    baseline = protocol.GravityOnly(scene, device)
+    return {"scene": scene_id, "frames": frames, "particles": int(scene.positions.shape[1]),
+            "baseline": protocol.two_step_errors(baseline, protocol.stride_frames(frames, ecfg.init_stride)),
+            "baseline_end": protocol.two_step_errors(baseline, protocol.end_frames(frames, ecfg.sequence_end_frames)),
+            "nstep": protocol.two_step_errors(stepper, protocol.stride_frames(frames, ecfg.init_stride)),
+            "end": protocol.two_step_errors(stepper, protocol.end_frames(frames, ecfg.sequence_end_frames)),
+            "rollout": rows, "first_nonfinite": first_nonfinite,
+            "rollout_step_ms": statistics.median(step_ms[1:] or step_ms),
+            "timing": protocol.timing(stepper, frames // 2, ecfg.timing_repeats)}
+
+
+def _at_horizon(scene: dict, h: int, key: str) -> float | None:
+    """A scene's value at frame h; nan when the rollout went non-finite before h, None when h is past its end."""
+    if h >= scene["frames"]:
+        return None
+    if scene["first_nonfinite"] is not None and h >= scene["first_nonfinite"]:
+        return math.nan
+    return scene["rollout"][h - 1].get(key)
+
+
+def summarize(scenes: list[dict], horizons: list[int]) -> dict:
+    """Means over (scene, frame) for the two-step errors, over scenes for timing and rollouts."""
+    nstep = [r for s in scenes for r in s["nstep"]]
+    end = [r for s in scenes for r in s["end"]]
+    summary = {"scenes": len(scenes), "n1_mm": _mean(r["n1_mm"] for r in nstep),
+               "n2_mm": _mean(r["n2_mm"] for r in nstep), "end_n1_mm": _mean(r["n1_mm"] for r in end),
+               "end_n2_mm": _mean(r["n2_mm"] for r in end),
+               "baseline_n1_mm": _mean(r["n1_mm"] for s in scenes for r in s.get("baseline", [])),
+               "baseline_n2_mm": _mean(r["n2_mm"] for s in scenes for r in s.get("baseline", [])),
+               "baseline_end_n1_mm": _mean(r["n1_mm"] for s in scenes for r in s.get("baseline_end", [])),
+               "baseline_end_n2_mm": _mean(r["n2_mm"] for s in scenes for r in s.get("baseline_end", [])),
+               "inference_ms": _mean(s["timing"]["inference_ms"] for s in scenes),
+               "nns_ms": _mean(s["timing"]["nns_ms"] for s in scenes),
+               "rollout_step_ms": _mean(s["rollout_step_ms"] for s in scenes),
+               "particles": _mean(s["particles"] for s in scenes),
+               "rollout_mean_mm": _mean(math.nan if s["first_nonfinite"] else _mean(r["error_mm"] for r in s["rollout"])
+                                        for s in scenes),
+               "outside_max": max((r["outside"] for s in scenes for r in s["rollout"]), default=None),
+               "diverged_scenes": sum(s["first_nonfinite"] is not None for s in scenes),
+               "first_nonfinite_frame": min((s["first_nonfinite"] for s in scenes if s["first_nonfinite"]),
+                                            default=None)}
+    for h in horizons:
+        for key in HORIZON_KEYS:
+            values = [v for s in scenes if (v := _at_horizon(s, h, key)) is not None]
+            if values:
+                summary[f"h{h}_{key}"] = _mean(values)
+    return summary
+
+
+def report_tables(label: str, summary: dict, meta: dict, horizons: list[int]) -> str:
+    s = summary
+    t1 = tables.markdown(["model", "n+1 (mm)", "n+2 (mm)", "inference (ms/frame)", "NNS (ms/frame)", "particles",
+                          "threads", "device"],
+                         [[label, s["n1_mm"], s["n2_mm"], s["inference_ms"], s["nns_ms"], round(s["particles"]),
+                           meta["threads"], meta["device"]],
+                          ["gravity only (no network)", s["baseline_n1_mm"], s["baseline_n2_mm"], *[None] * 5]])
+    t2 = tables.markdown(["model", "n+1 (mm)", "n+2 (mm)", "seq. end n+1 (mm)", "seq. end n+2 (mm)"],
+                         [[label, s["n1_mm"], s["n2_mm"], s["end_n1_mm"], s["end_n2_mm"]],
+                          ["gravity only (no network)", s["baseline_n1_mm"], s["baseline_n2_mm"],
+                           s["baseline_end_n1_mm"], s["baseline_end_n2_mm"]]])
+    rows = [[h, s.get(f"h{h}_error_mm"), s.get(f"h{h}_chamfer_mm"), s.get(f"h{h}_density_error"),
+             s.get(f"h{h}_ke_error"), s.get(f"h{h}_outside")] for h in horizons]
+    t3 = tables.markdown(["rollout frame", "error (mm)", "Chamfer (mm)", "density error", "KE error (J/kg)",
+                          "outside (fraction)"], rows)
+    nonfinite = s["first_nonfinite_frame"]
+    return (f"Table 1 (protocol of the paper: from every {meta['init_stride']}th ground-truth frame)\n{t1}\n\n"
+            f"Table 2 (sequence end: the last {meta['sequence_end_frames']} frames of each sequence)\n{t2}\n\n"
+            f"Rollout from frame 0 ({s['scenes']} scenes; mean error over the whole rollout "
+            f"{tables.fmt(s['rollout_mean_mm'])} mm; first non-finite frame: {nonfinite or 'none'})\n{t3}")
+
+
+def write_outputs(out: Path, result: dict, text: str) -> list[Path]:
+    scenes = result.pop("per_scene")
+    kinds = {"stride": "nstep", "end": "end", "gravity_only": "baseline", "gravity_only_end": "baseline_end"}
+    nstep = [{"kind": kind, **r} for s in scenes for kind, key in kinds.items() for r in s[key]]
+    rollout = [r for s in scenes for r in s["rollout"]]
+    result["per_scene"] = [{k: v for k, v in s.items() if k not in ("nstep", "end", "rollout", *BASELINES)}
+                           for s in scenes]
+    files = {"metrics.json": json.dumps(result, indent=1, allow_nan=True), "nstep.csv": tables.to_csv(nstep),
+             "rollout.csv": tables.to_csv(rollout), "tables.md": text + "\n"}
+    for name, body in files.items():
+        atomic_write_text(out / name, body)
+    return [out / name for name in files]
+
+
+def rollout_curve(scenes: list[dict]) -> dict[int, float]:
+    """Mean position error over scenes at each rollout frame (for the MLflow curve)."""
+    by_frame: dict[int, list[float]] = {}
+    for s in scenes:
+        for r in s["rollout"]:
+            by_frame.setdefault(r["frame"], []).append(r["error_mm"])
+    return {k: sum(v) / len(v) for k, v in sorted(by_frame.items())}
+
+
+def evaluate(cfg, tm: TrainedModel, checkpoint: Path, device, tr) -> tuple[dict, str]:
+    store, scene_ids = test_scenes(cfg)
+    net = tm.net.to(device)
+    ecfg = cfg.eval
+    per_scene = [evaluate_scene(net, store, sid, ecfg, device) for sid in scene_ids]
+    summary = summarize(per_scene, list(ecfg.horizons))
+    meta = {**machine(), "device": str(device), "model": tm.label, "checkpoint": str(checkpoint),
+            "iteration": tm.iteration, "model_run_id": tm.run_id, "store": str(store.path),
+            "split": ecfg.split, "init_stride": ecfg.init_stride, "sequence_end_frames": ecfg.sequence_end_frames,
+            "timing_repeats": ecfg.timing_repeats, "model_config": tm.config["model"],
+            "parameters": sum(p.numel() for p in net.parameters())}
+    for frame, err in rollout_curve(per_scene).items():
+        tr.log_metric("rollout_error_mm", err, step=frame)
+    tr.log_metrics({k: v for k, v in summary.items() if v is not None})
+    return {"summary": summary, "meta": meta, "per_scene": per_scene}, report_tables(tm.label, summary, meta,
+                                                                                      list(ecfg.horizons))
+
+
+def run(cfg) -> Path:
+    try:
+        checkpoint = resolve_checkpoint(cfg)
+        tm = trained_model(checkpoint)
+        store, _ = test_scenes(cfg)
+    except (EvalInputError, CheckpointError) as err:
+        print(f"lfcc eval: {err}", file=sys.stderr)
+        raise SystemExit(EXIT_INPUT) from None
+    dataset = store_label(store)
+    out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
+    device = torch.device(cfg.train.device if cfg.train.device != "cuda" or torch.cuda.is_available() else "cpu")
+    tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
+            "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": str(checkpoint), "lfcc.device": str(device),
+            "lfcc.threads": torch.get_num_threads()}
+    with tracking.stage_run(cfg, "eval", run_name=f"eval-{tm.label}", parent_run_id=tm.run_id, tags=tags) as tr:
+        result, text = evaluate(cfg, tm, checkpoint, device, tr)
+        files = write_outputs(out, result, text)
+        for f in files:
+            tr.log_artifact(f, "eval")
+        summary = {f"eval_{cfg.eval.split}_{k}": v for k, v in result["summary"].items() if v is not None}
+        tracking.log_to_run(cfg, tm.run_id, summary, [out / "metrics.json"], f"eval/{dataset}/{cfg.eval.split}")
+    print(f"\nlfcc eval: {tm.label} (iteration {tm.iteration}) on {cfg.eval.split} of {result['meta']['store']}\n")
+    print(text)
+    print(f"\nwritten: {out}/metrics.json, nstep.csv, rollout.csv, tables.md")
+    return out / "metrics.json"

@@ -1,0 +1,79 @@
+"""`lfcc report`: Table 1 / Table 2 from the evaluated runs in MLflow (Markdown and LaTeX), and the
+accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first), under
+<reports>/ and as artifacts of the report's MLflow run.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from pipeline import tracking
+from pipeline.bench import groundtruth as effect_bench
+from pipeline.paths import Paths, atomic_write_text
+from pipeline.report import paper_tables, sweep
+
+EXIT_INPUT = 2
+
+
+def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
+    """(the printed report, {file name: text}, extra files such as plots)."""
+    rcfg = cfg.report
+    paths = Paths.from_config(cfg.paths)
+    dataset, evals = paper_tables.latest_evals(tracking.find_runs(cfg, "eval"), rcfg.dataset, rcfg.split)
+    sweeps = sorted(paths.reports.glob("*/points.json"))  # every sweep run so far
+    missing = (f"no finished `lfcc eval` runs on {dataset or 'any data set'} ({rcfg.split} split) in "
+               f"{tracking.tracking_uri(cfg.tracking, paths)}: evaluate a model first (`lfcc eval`), "
+               f"or choose report.dataset=<name>-v<version>")
+    if not (evals or sweeps):
+        raise LookupError(missing)
+    files, sections, extra = {}, [f"# lfcc report: {dataset or 'no evaluated data set'}, {rcfg.split} split"], []
+    if evals:
+        files = paper_tables.render(evals, dataset, rcfg.split)
+        sections += ["", "## Table 1: accuracy and runtime", "", files["table1.md"], "",
+                     paper_tables.hardware_note(evals), "",
+                     "## Table 2: ablation study (sequence end: the last frames of each sequence)", "",
+                     files["table2.md"]]
+    else:
+        sections += ["", f"Tables 1 and 2: {missing}."]
+    for points in sweeps:
+        sweep_dir, name = points.parent, points.parent.name
+        rendered = sweep.render(sweep_dir)
+        files |= {f"{name}/{k}": v for k, v in rendered.items()}
+        extra.append(sweep_dir / "accuracy_cost.png")
+        sections += ["", f"## What accuracy costs in time (sweep {name})", "",
+                     "Error: mean particle distance to a tight-tolerance DFSPH run of the same test scenes over "
+                     "the whole sequence (learned models: a rollout from frame 0). Time: wall time per 50 Hz "
+                     "frame (DFSPH: time stepping with the solver's threads; learned: one inference step).", "",
+                     rendered["accuracy_cost.md"], "", f"Plot: {sweep_dir / 'accuracy_cost.png'}"]
+        if "effects.md" in rendered:
+            sections += ["", f"## Ground truth: cost per effect (sweep {name})", "", rendered["effects.md"]]
+    bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`
+    if bench.exists():
+        sections += ["", "## Ground truth: cost per effect (lfcc bench)", "",
+                     effect_bench.markdown(json.loads(bench.read_text())["rows"])]
+    return "\n".join(sections) + "\n", files, extra
+
+
+def run(cfg) -> Path:
+    paths = Paths.from_config(cfg.paths)
+    with tracking.stage_run(cfg, "report") as tr:
+        if cfg.report.sweep:
+            try:
+                sweep.run_sweep(cfg, tr)
+            except (ValueError, RuntimeError) as err:
+                print(f"lfcc report: sweep: {err}", file=sys.stderr)
+                raise SystemExit(EXIT_INPUT) from None
+        try:
+            text, files, extra = build(cfg)
+        except LookupError as err:
+            print(f"lfcc report: {err}", file=sys.stderr)
+            raise SystemExit(EXIT_INPUT) from None
+        atomic_write_text(paths.reports / "report.md", text)
+        for name, body in files.items():
+            atomic_write_text(paths.reports / name, body + "\n")
+        for f in [paths.reports / "report.md", *(paths.reports / n for n in files), *extra]:
+            tr.log_artifact(f, "report")
+    print(text)
+    print(f"written: {paths.reports}/report.md" + "".join(f", {n}" for n in files) + "".join(f", {e}" for e in extra))
+    return paths.reports / "report.md"
