@@ -66,12 +66,6 @@ def test_scenes(cfg) -> tuple[Store, list[str]]:
     return store, scenes[:cfg.eval.max_scenes] if cfg.eval.max_scenes else scenes
 
 
-def store_label(store: Store) -> str:
-    """<dataset>-v<version> as the store itself records it (a sweep's reference store has its own)."""
-    m = store.manifest()
-    return f"{m['dataset']}-v{m['dataset_version']}"
-
-
 def _mean(values) -> float | None:
     values = list(values)
     return sum(values) / len(values) if values else None
@@ -202,7 +196,7 @@ def run(cfg) -> Path:
     except (EvalInputError, CheckpointError) as err:
         print(f"lfcc eval: {err}", file=sys.stderr)
         raise SystemExit(EXIT_INPUT) from None
-    dataset = store_label(store)
+    dataset = store.label
     out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
     device = torch.device(cfg.train.device if cfg.train.device != "cuda" or torch.cuda.is_available() else "cpu")
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,

@@ -99,8 +99,7 @@ def _lfcc(args: list[str], log: Path) -> int:
         return subprocess.run([*LFCC, *args], stdout=f, stderr=subprocess.STDOUT).returncode
 
 
-def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_store: Store,
-                  ref_label: str, logs: Path) -> dict:
+def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_store: Store, logs: Path) -> dict:
     sw = cfg.report.sweep
     name = f"{sw.name}-{label}"
     point = {"kind": "learned", "label": label}
@@ -114,7 +113,7 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
                   f"eval.max_scenes={sw.max_scenes}"], logs / f"{label}-eval.log")
     if code != 0:
         return point | {"status": f"lfcc eval exited {code} (log: {logs / f'{label}-eval.log'})"}
-    result = json.loads((Paths.from_config(cfg.paths).eval / ref_label / name / cfg.report.split
+    result = json.loads((Paths.from_config(cfg.paths).eval / ref_store.label / name / cfg.report.split
                          / "metrics.json").read_text())
     s, meta = result["summary"], result["meta"]
     return point | {"status": "ok", "time_ms": s["inference_ms"], "error_mm": s["rollout_mean_mm"],
@@ -142,39 +141,43 @@ def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, job
     return ref, refs
 
 
+def sweep_scenes(cfg, store: Store) -> tuple[list[SceneSpec], dict]:
+    """The sweep's scenes (the first report.sweep.max_scenes of the split) and the data set's solver settings."""
+    scene_ids = store.scenes(cfg.report.split)[:cfg.report.sweep.max_scenes]
+    if not scene_ids:
+        raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes: build it with `lfcc data`")
+    specs = [SceneSpec.from_dict(store.open_scene(s).attrs["spec"]) for s in scene_ids]
+    return specs, dict(store.open_scene(scene_ids[0]).attrs["solver"])
+
+
 def run_sweep(cfg, tr) -> Path:
     """Measure every point; writes <reports>/<sweep name>/points.json (and effects.json)."""
     sw = cfg.report.sweep
     paths = Paths.from_config(cfg.paths)
     out = paths.reports / sw.name
     store = Store(cfg.dataset.store)
-    scene_ids = store.scenes(cfg.report.split)[:sw.max_scenes]
-    if not scene_ids:
-        raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes: build it with `lfcc data`")
-    specs = [SceneSpec.from_dict(store.open_scene(s).attrs["spec"]) for s in scene_ids]
-    base = dict(store.open_scene(scene_ids[0]).attrs["solver"])
-    settings = {label: OmegaConf.to_container(c, resolve=True) for label, c in sw.solver.items()}
+    specs, base = sweep_scenes(cfg, store)
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
     jobs = paths.groundtruth / f"{store.manifest()['dataset']}-{sw.name}"
     ref_store, refs = reference_store(cfg, store, specs, reference, jobs)
-    ref_label = f"{ref_store.manifest()['dataset']}-v{ref_store.manifest()['dataset_version']}"
     points = []
-    for label, changes in tqdm(settings.items(), desc="DFSPH settings", unit="setting"):
-        solver = {**base, **changes}
+    for label, changes in tqdm(sw.solver.items(), desc="DFSPH settings", unit="setting"):
+        solver = {**base, **OmegaConf.to_container(changes, resolve=True)}
         SolverConfig(**solver)  # the merged setting is checked as any solver config is
         points.append(dfsph_point(label, solver, specs, jobs, refs, sw.repeats))
     # the sweep's own train/eval runs go to an MLflow experiment of their own, apart from Table 1/2's
     shared = [*shared_overrides(), f"tracking.experiment={cfg.tracking.experiment}-{sw.name}"]
     for label, overrides in tqdm(sw.learned.items(), desc="learned models", unit="model"):
-        points.append(learned_point(cfg, label, list(overrides), shared, ref_store, ref_label, out / "logs"))
+        points.append(learned_point(cfg, label, list(overrides), shared, ref_store, out / "logs"))
     for p in points:
         print(f"  {p['kind']:8s} {p['label']:28s} {p.get('status')}")
         if p.get("status") == "ok":
             tr.log_metrics({f"{p['kind']}.{p['label']}.time_ms": p["time_ms"],
                             f"{p['kind']}.{p['label']}.error_mm": p["error_mm"]})
-    particles = [store.manifest()["scenes"][s]["particles"] for s in scene_ids]
-    result = {"sweep": sw.name, "scenes": scene_ids, "particles": particles, "store": str(store.path),
-              "reference": reference, "reference_store": str(ref_store.path), "machine": machine(), "points": points}
+    manifest = store.manifest()["scenes"]
+    result = {"sweep": sw.name, "scenes": [s.scene_id for s in specs], "store": str(store.path),
+              "particles": [manifest[s.scene_id]["particles"] for s in specs], "reference": reference,
+              "reference_store": str(ref_store.path), "machine": machine(), "points": points}
     atomic_write_text(out / "points.json", json.dumps(result, indent=1))
     if sw.effects:
         rows = effect_bench.effect_costs(specs[0], base, out / "effects")

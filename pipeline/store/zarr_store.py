@@ -64,6 +64,12 @@ class Store:
         shutil.rmtree(self.staging, ignore_errors=True)  # partial writes of a killed run
         return self
 
+    @property
+    def label(self) -> str:
+        """<dataset>-v<version> as the store itself records it (a sweep's reference store has its own)."""
+        m = self.manifest()
+        return f"{m['dataset']}-v{m['dataset_version']}"
+
     def manifest(self) -> dict:
         try:
             m = json.loads(self.manifest_path.read_text())
