@@ -21,8 +21,9 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.evaluate.metrics import mean_distance_mm
 from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint
-from pipeline.model.factory import build_model
+from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import step
 from pipeline.model.loss import position_loss
 from pipeline.paths import model_dir
@@ -107,15 +108,15 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
         visc = s["viscosity"] if model.shape.use_viscosity else None
         p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc)
         p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc)
-        errs[0].append(float((p1 - s["pos1"]).norm(dim=1).mean()) * 1000)
-        errs[1].append(float((p2 - s["pos2"]).norm(dim=1).mean()) * 1000)
+        errs[0].append(mean_distance_mm(p1, s["pos1"]))
+        errs[1].append(mean_distance_mm(p2, s["pos2"]))
     return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}
 
 
 def train(cfg, run) -> Path:
     t = cfg.train
     rank, world = _distributed()
-    device = torch.device(t.device if t.device != "cuda" or torch.cuda.is_available() else "cpu")
+    device = torch_device(t.device)
     torch.manual_seed(t.seed)
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)

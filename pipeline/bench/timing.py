@@ -12,13 +12,17 @@ import torch
 from pipeline.paths import atomic_write_text
 
 
-def median_ms(fn, repeats: int = 5, warmup: int = 1) -> float:
+def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
+    """Median wall time of fn() in ms after `warmup` calls; sync() (e.g. a CUDA synchronize) brackets each call."""
+    sync = sync or (lambda: None)
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
+        sync()
         t0 = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
 

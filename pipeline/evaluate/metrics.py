@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from pipeline.ops import radius_search
-from pipeline.scenes import containers
 
 MM = 1000.0
 
@@ -67,7 +65,3 @@ def kinetic_energy(vel: torch.Tensor) -> float:
     """Mean kinetic energy per unit mass, 1/2 |v|^2 (J/kg)."""
     return float(0.5 * (vel.double() ** 2).sum(dim=1).mean())
 
-
-def fraction_outside(pos: np.ndarray, container_name: str, particle_radius: float) -> float:
-    """Share of particles that are not inside the container (wall tolerance: one particle radius)."""
-    return float(containers.fraction_outside(containers.get(container_name), pos, particle_radius))

@@ -8,17 +8,20 @@
 from __future__ import annotations
 
 import math
-import statistics
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from pipeline.bench.timing import median_ms
 from pipeline.evaluate import metrics
 from pipeline.model.integrate import correct, predict, step
 from pipeline.scenes import containers
+from pipeline.scenes.spec import viscosity_coefficient
 from pipeline.store.zarr_store import Store
+
+WARMUP = 2  # timed calls are preceded by this many untimed ones
 
 
 @dataclass
@@ -43,10 +46,9 @@ class Scene:
 def load_scene(store: Store, scene_id: str, device) -> Scene:
     g = store.open_scene(scene_id)
     spec = g.attrs["spec"]
-    visc = (spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0)
     return Scene(scene_id, g["positions"][...], g["velocities"][...],
                  torch.from_numpy(g["boundary_points"][...]).to(device),
-                 torch.from_numpy(g["boundary_normals"][...]).to(device), float(visc),
+                 torch.from_numpy(g["boundary_normals"][...]).to(device), viscosity_coefficient(spec),
                  containers.get(spec["container"]), float(spec["particle_radius"]))
 
 
@@ -148,23 +150,10 @@ def rollout(stepper: Stepper, cloud_every: int, horizons: list[int]) -> tuple[li
     return rows, None, step_ms
 
 
-def _median_ms(fn, sync, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        sync()
-        t0 = time.perf_counter()
-        fn()
-        sync()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
-
-
 @torch.no_grad()
 def timing(stepper: Stepper, frame: int, repeats: int) -> dict:
     """Median wall time of one frame's inference (search included) and of its neighbour search alone."""
     pos, vel = stepper.scene.state(frame, stepper.device)
-    return {"inference_ms": _median_ms(lambda: stepper(pos, vel), stepper.sync, repeats),
-            "nns_ms": _median_ms(lambda: stepper.search(pos, vel), stepper.sync, repeats),
+    return {"inference_ms": median_ms(lambda: stepper(pos, vel), repeats, WARMUP, stepper.sync),
+            "nns_ms": median_ms(lambda: stepper.search(pos, vel), repeats, WARMUP, stepper.sync),
             "particles": int(len(pos)), "frame": frame}

@@ -18,6 +18,7 @@ from pipeline import tables, tracking
 from pipeline.bench.timing import machine
 from pipeline.evaluate import protocol
 from pipeline.model.checkpoint import CheckpointError, TrainedModel, trained_model
+from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text, model_dir
 from pipeline.store.zarr_store import Store
 
@@ -75,13 +76,14 @@ def evaluate_scene(model, store: Store, scene_id: str, ecfg, device) -> dict:
     scene = protocol.load_scene(store, scene_id, device)
     stepper = protocol.Stepper(model, scene, device)
     frames = scene.num_frames
+    stride = protocol.stride_frames(frames, ecfg.init_stride)
+    end = protocol.end_frames(frames, ecfg.sequence_end_frames)
     rows, first_nonfinite, step_ms = protocol.rollout(stepper, ecfg.init_stride, list(ecfg.horizons))
     baseline = protocol.GravityOnly(scene, device)
     return {"scene": scene_id, "frames": frames, "particles": int(scene.positions.shape[1]),
-            "baseline": protocol.two_step_errors(baseline, protocol.stride_frames(frames, ecfg.init_stride)),
-            "baseline_end": protocol.two_step_errors(baseline, protocol.end_frames(frames, ecfg.sequence_end_frames)),
-            "nstep": protocol.two_step_errors(stepper, protocol.stride_frames(frames, ecfg.init_stride)),
-            "end": protocol.two_step_errors(stepper, protocol.end_frames(frames, ecfg.sequence_end_frames)),
+            "baseline": protocol.two_step_errors(baseline, stride),
+            "baseline_end": protocol.two_step_errors(baseline, end),
+            "nstep": protocol.two_step_errors(stepper, stride), "end": protocol.two_step_errors(stepper, end),
             "rollout": rows, "first_nonfinite": first_nonfinite,
             "rollout_step_ms": statistics.median(step_ms[1:] or step_ms),
             "timing": protocol.timing(stepper, frames // 2, ecfg.timing_repeats)}
@@ -170,8 +172,8 @@ def rollout_curve(scenes: list[dict]) -> dict[int, float]:
     return {k: sum(v) / len(v) for k, v in sorted(by_frame.items())}
 
 
-def evaluate(cfg, tm: TrainedModel, checkpoint: Path, device, tr) -> tuple[dict, str]:
-    store, scene_ids = test_scenes(cfg)
+def evaluate(cfg, tm: TrainedModel, checkpoint: Path, store: Store, scene_ids: list[str], device,
+             tr) -> tuple[dict, str]:
     net = tm.net.to(device)
     ecfg = cfg.eval
     per_scene = [evaluate_scene(net, store, sid, ecfg, device) for sid in scene_ids]
@@ -192,18 +194,18 @@ def run(cfg) -> Path:
     try:
         checkpoint = resolve_checkpoint(cfg)
         tm = trained_model(checkpoint)
-        store, _ = test_scenes(cfg)
+        store, scene_ids = test_scenes(cfg)
     except (EvalInputError, CheckpointError) as err:
         print(f"lfcc eval: {err}", file=sys.stderr)
         raise SystemExit(EXIT_INPUT) from None
     dataset = store.label
     out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
-    device = torch.device(cfg.train.device if cfg.train.device != "cuda" or torch.cuda.is_available() else "cpu")
+    device = torch_device(cfg.train.device)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
             "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": str(checkpoint), "lfcc.device": str(device),
             "lfcc.threads": torch.get_num_threads()}
     with tracking.stage_run(cfg, "eval", run_name=f"eval-{tm.label}", parent_run_id=tm.run_id, tags=tags) as tr:
-        result, text = evaluate(cfg, tm, checkpoint, device, tr)
+        result, text = evaluate(cfg, tm, checkpoint, store, scene_ids, device, tr)
         files = write_outputs(out, result, text)
         for f in files:
             tr.log_artifact(f, "eval")

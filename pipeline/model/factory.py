@@ -1,6 +1,8 @@
 """Build the configured model (ModelConfig -> network)."""
 from __future__ import annotations
 
+import torch
+
 from pipeline.model.cconv_net import CConvNet, NetworkShape
 from pipeline.model.pcnn import PCNNConv
 
@@ -18,3 +20,8 @@ def build_model(model_cfg) -> CConvNet:
         return CConvNet(shape, conv_factory=lambda cin, cout: PCNNConv(cin, cout, shape.extent, model_cfg.pcnn_hidden,
                                                                       window))
     return CConvNet(shape)
+
+
+def torch_device(name: str) -> torch.device:
+    """The configured device; cuda falls back to cpu where no GPU is visible."""
+    return torch.device(name if name != "cuda" or torch.cuda.is_available() else "cpu")

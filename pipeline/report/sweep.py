@@ -62,10 +62,9 @@ def simulate(job: Path, spec: SceneSpec, solver: dict) -> dict:
         bar.close()
 
 
-def frame_errors_mm(job: Path, reference: Path) -> np.ndarray:
-    """Mean particle distance between two runs of one scene at frames 1, 2, ... (mm)."""
-    a, b = np.load(job / "positions.npy")[1:], np.load(reference / "positions.npy")[1:]
-    return np.linalg.norm(a.astype(np.float64) - b, axis=-1).mean(axis=1) * 1000
+def frame_errors_mm(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Mean particle distance between two runs of one scene [F, N, 3] at frames 1, 2, ... (mm)."""
+    return np.linalg.norm(positions[1:].astype(np.float64) - reference[1:], axis=-1).mean(axis=1) * 1000
 
 
 def _ms_per_frame(result: dict) -> float:
@@ -83,11 +82,11 @@ def dfsph_point(label: str, solver: dict, specs: list[SceneSpec], jobs: Path, re
         failed = [r for r in results if r["status"] != "ok"]
         if failed:
             return point | {"status": f"failed: {failed[0]['error']}"}
-        per_frame = frame_errors_mm(runs[0], refs[spec.scene_id])
+        first = np.load(runs[0] / "positions.npy")
+        per_frame = frame_errors_mm(first, np.load(refs[spec.scene_id] / "positions.npy"))
         errors.append(per_frame.mean())
         f10.append(per_frame[min(HORIZON, len(per_frame)) - 1])
         times.append(float(np.median([_ms_per_frame(r) for r in results])))
-        first = np.load(runs[0] / "positions.npy")
         same = same and all(np.array_equal(first, np.load(job / "positions.npy")) for job in runs[1:])
     return point | {"status": "ok", "error_mm": float(np.mean(errors)), "error_f10_mm": float(np.mean(f10)),
                     "time_ms": float(np.mean(times)), "repeats": repeats, "bitwise_repeatable": same}

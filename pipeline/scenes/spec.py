@@ -97,6 +97,11 @@ class SceneSpec:
         return cls.from_dict(d)
 
 
+def viscosity_coefficient(spec: dict) -> float:
+    """A stored spec's viscosity coefficient (0 when the scene has no viscosity)."""
+    return float((spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0))
+
+
 def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
     """Everything the solver would silently ignore or crash on, checked in Python first."""
     where = f"scene {spec.scene_id}"

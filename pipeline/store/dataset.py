@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pipeline.scenes.spec import viscosity_coefficient
 from pipeline.store.zarr_store import Store
 
 
@@ -55,10 +56,8 @@ class WindowDataset(torch.utils.data.IterableDataset):
     @functools.lru_cache(maxsize=8)
     def _scene(self, scene_id: str) -> dict:
         g = self._store.open_scene(scene_id)
-        spec = g.attrs["spec"]
-        visc = (spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0)
         return {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
-                "viscosity": float(visc)}
+                "viscosity": viscosity_coefficient(g.attrs["spec"])}
 
     def sample(self, w: Window, rng: np.random.Generator | None = None) -> dict:
         s = self._scene(w.scene_id)
