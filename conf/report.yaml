@@ -3,6 +3,8 @@
 defaults:
   - schema_report
   - common
+  - scene: default
+  - solver: default
   - dataset: default
   - _self_
 

@@ -3,6 +3,7 @@ defaults:
   - schema_rollout
   - common
   - scene: default
+  - solver: default
   - dataset: default
   - model: cconv
   - train: default

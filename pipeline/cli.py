@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+import traceback
 from dataclasses import dataclass
 
 EXIT_CONFIG = 2
 EXIT_NOT_BUILT = 3
+EXIT_INTERNAL = 70  # EX_SOFTWARE: a bug in lfcc, not a user's mistake
 
 
 @dataclass(frozen=True)
@@ -112,7 +115,9 @@ def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
 
 
 def _run_task(name: str, stage: Stage, cfg):
+    """The stage on a validated config; a user's error becomes one line and its exit code."""
     from pipeline import config
+    from pipeline.errors import LfccError
 
     try:
         config.validate(cfg)
@@ -123,7 +128,22 @@ def _run_task(name: str, stage: Stage, cfg):
         print(f"lfcc {name}: this stage is not built yet (tracked in issue #{stage.issue})", file=sys.stderr)
         raise SystemExit(EXIT_NOT_BUILT)
     module, func = stage.target.split(":")
-    return getattr(importlib.import_module(module), func)(cfg)
+    try:
+        return getattr(importlib.import_module(module), func)(cfg)
+    except LfccError as err:
+        if os.environ.get("LFCC_DEBUG"):
+            traceback.print_exc()
+        print(f"lfcc {name}: {err}", file=sys.stderr)
+        raise SystemExit(err.exit_code) from None
+    except KeyboardInterrupt:
+        print(f"lfcc {name}: interrupted; finished work is kept, rerun the same command to resume", file=sys.stderr)
+        raise SystemExit(130) from None
+    except Exception as err:  # noqa: BLE001 (a bug, not a user's mistake: say so in one line)
+        if os.environ.get("LFCC_DEBUG"):
+            traceback.print_exc()
+        print(f"lfcc {name}: internal error {type(err).__name__}: {err}\n(rerun with LFCC_DEBUG=1 for the "
+              f"traceback, and please report it)", file=sys.stderr)
+        raise SystemExit(EXIT_INTERNAL) from None
 
 
 def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:

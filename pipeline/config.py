@@ -13,6 +13,8 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline.errors import ConfigError
+
 CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
               "ramp_step", "cylinder")
 SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
@@ -23,8 +25,6 @@ VORTICITY_METHODS = ("micropolar_bender_2017", "vorticity_confinement", "liu_202
 DRAG_METHODS = ("macklin_2014", "gissler_2017")
 
 
-class ConfigError(ValueError):
-    """A config value out of its allowed range; the message names the key."""
 
 
 def _choice(key: str, value: Any, allowed) -> None:
@@ -168,14 +168,19 @@ class SolverConfig:
     max_iterations_v: int = 100
     boundary: str = "nogina_sellan_2026"
     map_resolution: list[int] = field(default_factory=lambda: [20, 40, 20])  # boundary map cells (x, y, z)
+    # particle volume as a fraction of (2r)^3: 1.0 is SPlisHSPlasH 2.19; 0.8 the 2019 SPlisHSPlasH that
+    # made the paper's data (its rest state packs 1/0.8 more particles per volume; docs/ground-truth.md)
+    rest_volume: float = 1.0
     threads: int = 1  # bit-reproducible only with 1
     timeout_s: float = 1800.0
 
     def __post_init__(self) -> None:
         _choice("solver.time_step", self.time_step, ("cfl", "fixed"))
         _choice("solver.boundary", self.boundary, BOUNDARY_METHODS)
-        for key in ("dt", "cfl_max_dt", "cfl_factor", "max_error", "max_error_v", "timeout_s"):
+        for key in ("dt", "cfl_max_dt", "cfl_factor", "max_error", "max_error_v", "timeout_s", "rest_volume"):
             _positive(f"solver.{key}", getattr(self, key))
+        if self.rest_volume > 1.5:
+            raise ConfigError(f"solver.rest_volume={self.rest_volume} must be in (0, 1.5] (0.8: the paper's data)")
         _positive("solver.max_iterations", self.max_iterations)
         _positive("solver.max_iterations_v", self.max_iterations_v)
         _positive("solver.threads", self.threads)
@@ -323,6 +328,7 @@ class DataStageConfig(_Common):
 @dataclass
 class TrainStageConfig(_Common):
     scene: SceneConfig = field(default_factory=SceneConfig)  # the distribution the data came from
+    solver: SolverConfig = field(default_factory=SolverConfig)  # how it was simulated (dataset presets pick it)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -374,6 +380,8 @@ class ReportConfig:
 
 @dataclass
 class ReportStageConfig(_Common):
+    scene: SceneConfig = field(default_factory=SceneConfig)  # the distribution and solver the dataset
+    solver: SolverConfig = field(default_factory=SolverConfig)  # preset chose (a sweep runs on it)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)  # the store a sweep runs on
     report: ReportConfig = field(default_factory=ReportConfig)
 
@@ -386,7 +394,6 @@ class BenchStageConfig(DataStageConfig):
 
 @dataclass
 class DemoStageConfig(EvalStageConfig):
-    solver: SolverConfig = field(default_factory=SolverConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     # the models the demo trains and evaluates (conf/experiment/ names)
     experiments: list[str] = field(default_factory=lambda: ["default"])

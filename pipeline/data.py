@@ -1,6 +1,8 @@
 """`lfcc data`: scenes -> ground truth -> store -> verify, as one parent MLflow run."""
 from __future__ import annotations
 
+from pipeline.errors import StageFailed
+
 from pipeline import tracking
 from pipeline.groundtruth import stage as groundtruth
 from pipeline.scenes import stage as scenes
@@ -16,6 +18,5 @@ def run(cfg):
         if not failed:
             store_stage.verify(cfg)
     if failed:
-        print(f"lfcc data: {len(failed)} scene(s) failed: {', '.join(failed)}; the others are in {store.path}")
-        raise SystemExit(1)
+        raise StageFailed(f"{len(failed)} scene(s) failed: {', '.join(failed)}; the others are in {store.path}")
     return store

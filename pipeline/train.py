@@ -10,8 +10,9 @@ torchrun every rank trains on its own share of the windows and gradients are ave
 """
 from __future__ import annotations
 
+from pipeline.errors import StageFailed
+
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -150,10 +151,8 @@ def train(cfg, run) -> Path:
         value = float(loss.detach())
         if not torch.isfinite(loss):
             kept = last if last.exists() else "none written yet"
-            print(f"lfcc train: non-finite loss ({value}) at iteration {it}; stopping. "
-                  f"Last good checkpoint: {kept}", file=sys.stderr)
             run.log_metric("nonfinite_at", it)
-            raise SystemExit(1)
+            raise StageFailed(f"non-finite loss ({value}) at iteration {it}; stopping. Last good checkpoint: {kept}")
         loss.backward()
         if world > 1:
             for p in model.parameters():

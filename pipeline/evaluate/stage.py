@@ -6,10 +6,11 @@ and as eval_<split>_* metrics on the training run itself.
 """
 from __future__ import annotations
 
+from pipeline.errors import UserInputError
+
 import json
 import math
 import statistics
-import sys
 from pathlib import Path
 
 import torch
@@ -17,17 +18,16 @@ import torch
 from pipeline import tables, tracking
 from pipeline.bench.timing import machine
 from pipeline.evaluate import protocol
-from pipeline.model.checkpoint import CheckpointError, TrainedModel, trained_model
+from pipeline.model.checkpoint import TrainedModel, trained_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text, model_dir
 from pipeline.store.zarr_store import Store
 
-EXIT_INPUT = 2
 BASELINES = ("baseline", "baseline_end")
 HORIZON_KEYS = ("error_mm", "chamfer_mm", "density_error", "compression_pred", "compression_gt", "ke_error", "outside")
 
 
-class EvalInputError(ValueError):
+class EvalInputError(UserInputError):
     """Something eval was pointed at is missing or wrong; the message says what and how to fix it."""
 
 
@@ -191,13 +191,9 @@ def evaluate(cfg, tm: TrainedModel, checkpoint: Path, store: Store, scene_ids: l
 
 
 def run(cfg) -> Path:
-    try:
-        checkpoint = resolve_checkpoint(cfg)
-        tm = trained_model(checkpoint)
-        store, scene_ids = test_scenes(cfg)
-    except (EvalInputError, CheckpointError) as err:
-        print(f"lfcc eval: {err}", file=sys.stderr)
-        raise SystemExit(EXIT_INPUT) from None
+    checkpoint = resolve_checkpoint(cfg)
+    tm = trained_model(checkpoint)
+    store, scene_ids = test_scenes(cfg)
     dataset = store.label
     out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
     device = torch_device(cfg.train.device)

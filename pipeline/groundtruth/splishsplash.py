@@ -81,11 +81,20 @@ def _fluid_blocks(n: int, radius: float) -> list[dict]:
     return blocks
 
 
+def solver_radius(spec, solver_cfg) -> float:
+    """The particle radius the solver is given. SPlisHSPlasH 2.19 gives each particle the volume
+    (2 r)^3 and no way to set it; scaling r by rest_volume^(1/3) gives the volume
+    rest_volume * (2 r)^3 (0.8 in the SPlisHSPlasH of the paper's data), and so its rest density,
+    while our particles keep their 2 r lattice and the network its radius."""
+    return spec.particle_radius * float(solver_cfg.rest_volume) ** (1 / 3)
+
+
 def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
     fixed = solver_cfg.time_step == "fixed"
+    radius = solver_radius(spec, solver_cfg)
     return {
         "Configuration": {
-            "particleRadius": spec.particle_radius, "simulationMethod": 4,
+            "particleRadius": radius, "simulationMethod": 4,
             "boundaryHandlingMethod": BOUNDARY_METHODS[solver_cfg.boundary],
             "cflMethod": 0 if fixed else 1, "cflFactor": solver_cfg.cfl_factor,
             "cflMaxTimeStepSize": solver_cfg.dt if fixed else solver_cfg.cfl_max_dt,
@@ -100,8 +109,14 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
                          "isDynamic": False, "isWall": True, "mapInvert": True, "mapThickness": 0.0,
                          "mapResolution": list(solver_cfg.map_resolution)}],
         "Materials": [fx.material(spec.effects, spec.density)],
-        "FluidBlocks": _fluid_blocks(n_particles, spec.particle_radius),
+        "FluidBlocks": _fluid_blocks(n_particles, radius),
     }
+
+
+def expected_setup(spec, solver_cfg) -> dict[str, float]:
+    radius = solver_radius(spec, solver_cfg)
+    return {"boundary_method": BOUNDARY_METHODS[solver_cfg.boundary], "particle_radius": radius,
+            "support_radius": 4 * radius, "particle_volume": (2 * radius) ** 3, "density0": float(spec.density)}
 
 
 def stop_time(spec) -> float:
@@ -128,6 +143,23 @@ class Simulation:
 
     def active_methods(self) -> dict[str, int]:
         return {name: int(getattr(self.fm, getter)()) for name, getter in EFFECT_GETTERS.items()}
+
+    def active_setup(self) -> dict[str, float]:
+        """What the solver really runs, read back after set-up (unknown keys are ignored silently)."""
+        return {"boundary_method": int(self.sim.getBoundaryHandlingMethod()),
+                "particle_radius": float(self.sim.getParticleRadius()),
+                "support_radius": float(self.sim.getSupportRadius()),
+                "particle_volume": float(self.fm.getVolume(0)), "density0": float(self.fm.getDensity0())}
+
+    def check_setup(self, expected: dict[str, float]) -> dict[str, float]:
+        """The read-back set-up, or RuntimeError naming what differs from `expected`."""
+        active = self.active_setup()
+        wrong = {k: (active[k], v) for k, v in expected.items()
+                 if not math.isclose(active[k], v, rel_tol=1e-5, abs_tol=1e-9)}
+        if wrong:
+            raise RuntimeError("the solver runs a set-up other than the one asked for: "
+                               + ", ".join(f"{k} = {a} (asked {e})" for k, (a, e) in wrong.items()))
+        return active
 
     def _buffer(self, name: str) -> np.ndarray:
         return np.asarray(self.fm.getFieldBuffer(name))

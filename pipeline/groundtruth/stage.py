@@ -6,6 +6,8 @@ go on. Exit status 1 when any scene failed.
 """
 from __future__ import annotations
 
+from pipeline.errors import StageFailed
+
 import hashlib
 import json
 import subprocess
@@ -149,6 +151,7 @@ def execute(cfg) -> dict[str, dict]:
 
 def run(cfg) -> dict[str, dict]:
     results = execute(cfg)
-    if any(r["status"] != "ok" for r in results.values()):
-        raise SystemExit(1)
+    failed = [s for s, r in results.items() if r["status"] != "ok"]
+    if failed:
+        raise StageFailed(f"{len(failed)} scene(s) failed: {', '.join(failed)} (logs named above)")
     return results

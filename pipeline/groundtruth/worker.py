@@ -57,6 +57,7 @@ def simulate(job: Path) -> dict:
     expected = fx.expected_methods(spec.effects)
     if active != expected:
         raise RuntimeError(f"the solver runs effect methods {active}, the scene asks for {expected}")
+    setup = sim.check_setup(sph.expected_setup(spec, solver))
     sim.set_state(pos0, vel0)
     start = time.perf_counter()
     stamps = np.zeros(frames)
@@ -86,7 +87,7 @@ def simulate(job: Path) -> dict:
             "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
             "fraction_outside": containers.fraction_outside(container, out["positions"], spec.particle_radius),
-            "solver_methods": active,
+            "solver_methods": active, "solver_setup": setup,
             "threads": int(solver.threads)}
 
 

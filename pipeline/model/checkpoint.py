@@ -6,6 +6,8 @@ evaluating it needs no matching overrides.
 """
 from __future__ import annotations
 
+from pipeline.errors import UserInputError
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +19,7 @@ from pipeline.model.factory import build_model
 FORMAT, VERSION = "lfcc.checkpoint", 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserInputError):
     pass
 
 

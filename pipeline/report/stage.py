@@ -4,8 +4,9 @@ accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first), 
 """
 from __future__ import annotations
 
+from pipeline.errors import UserInputError
+
 import json
-import sys
 from pathlib import Path
 
 from pipeline import tracking
@@ -13,7 +14,6 @@ from pipeline.bench import groundtruth as effect_bench
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report import paper_tables, sweep
 
-EXIT_INPUT = 2
 
 
 def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
@@ -62,13 +62,11 @@ def run(cfg) -> Path:
             try:
                 sweep.run_sweep(cfg, tr)
             except (ValueError, RuntimeError) as err:
-                print(f"lfcc report: sweep: {err}", file=sys.stderr)
-                raise SystemExit(EXIT_INPUT) from None
+                raise UserInputError(f"sweep: {err}") from None
         try:
             text, files, extra = build(cfg)
         except LookupError as err:
-            print(f"lfcc report: {err}", file=sys.stderr)
-            raise SystemExit(EXIT_INPUT) from None
+            raise UserInputError(str(err)) from None
         atomic_write_text(paths.reports / "report.md", text)
         for name, body in files.items():
             atomic_write_text(paths.reports / name, body + "\n")

@@ -1,6 +1,8 @@
 """SceneSpec: a validated, versioned JSON document holding everything needed to rerun a scene."""
 from __future__ import annotations
 
+from pipeline.errors import UserInputError
+
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -17,7 +19,7 @@ EFFECTS = {"viscosity": config.VISCOSITY_METHODS, "surface_tension": config.SURF
            "vorticity": config.VORTICITY_METHODS, "drag": config.DRAG_METHODS}
 
 
-class SpecError(ValueError):
+class SpecError(UserInputError):
     """A scene spec that must not reach the solver; the message says what is wrong."""
 
 

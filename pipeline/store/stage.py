@@ -1,6 +1,8 @@
 """`lfcc shard` (ground truth -> zarr store) and `lfcc data verify`."""
 from __future__ import annotations
 
+from pipeline.errors import StageFailed, UserInputError
+
 import json
 import sys
 from pathlib import Path
@@ -58,8 +60,9 @@ def execute(cfg) -> Store:
 
 def run(cfg) -> Store:
     store = execute(cfg)
-    if any(e["status"] != "complete" for e in store.manifest()["scenes"].values()):
-        raise SystemExit(1)
+    incomplete = [s for s, e in store.manifest()["scenes"].items() if e["status"] != "complete"]
+    if incomplete:
+        raise StageFailed(f"{len(incomplete)} scene(s) not complete in {store.path}: {', '.join(incomplete)}")
     return store
 
 
@@ -78,9 +81,7 @@ def import_(cfg) -> Store:
 
     src = Path(cfg.dataset.interchange)
     if not src.is_dir():
-        print(f"lfcc data import: {src} does not exist: set dataset.interchange=<folder with train.h5 ...>",
-              file=sys.stderr)
-        raise SystemExit(2)
+        raise UserInputError(f"{src} does not exist: set dataset.interchange=<folder with train.h5 ...>")
     with tracking.stage_run(cfg, "import") as tr:
         store = Store(cfg.dataset.store).create(cfg.dataset.name, cfg.dataset.version)
         count = interchange.import_h5(src, store, cfg.dataset.frames_per_chunk)
@@ -99,5 +100,5 @@ def verify(cfg) -> list[str]:
         print(f"lfcc data verify: {p}", file=sys.stderr)
     print(f"lfcc data verify: {store.path}: {checked} scenes checked, {len(problems)} problems")
     if problems:
-        raise SystemExit(1)
+        raise StageFailed(f"{store.path}: {len(problems)} problems (listed above)")
     return problems

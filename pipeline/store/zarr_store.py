@@ -15,6 +15,8 @@ stale staging folder, which the next run removes and redoes. Only this package i
 """
 from __future__ import annotations
 
+from pipeline.errors import UserInputError
+
 import hashlib
 import json
 import os
@@ -33,8 +35,8 @@ STATIC = ("boundary_points", "boundary_normals")
 SHARD_CHUNKS = 4  # chunks of frames per shard
 
 
-class StoreError(RuntimeError):
-    pass
+class StoreError(UserInputError):
+    """A store that is missing, malformed or not what the caller asked for."""
 
 
 def checksum(a: np.ndarray) -> str:

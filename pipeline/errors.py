@@ -1,0 +1,39 @@
+"""The errors a user can cause or meet: one small hierarchy, mapped to exit codes in cli.py alone.
+
+Library code raises these with the message a user needs (what is wrong, how to fix it);
+`pipeline/cli.py` prints `lfcc <stage>: <message>` and exits with `exit_code`. Anything
+else is a bug: cli.py says so, and prints the traceback only with LFCC_DEBUG=1.
+"""
+from __future__ import annotations
+
+
+class LfccError(Exception):
+    """Base of every error meant for the user; exit status 1 unless a subclass says otherwise."""
+
+    exit_code = 1
+
+
+class UserInputError(LfccError, ValueError):
+    """Bad input: a config value, a file, a scene, a checkpoint, a store (exit 2)."""
+
+    exit_code = 2
+
+
+class ConfigError(UserInputError):
+    """A config value out of its allowed range; the message names the key."""
+
+
+class InUseError(LfccError):
+    """Another lfcc process holds what this one needs (a store, a training run): exit 4."""
+
+    exit_code = 4
+
+
+class StageFailed(LfccError):
+    """The stage ran, but some of its work failed (named in the message): exit 1."""
+
+
+class NotBuilt(LfccError):
+    """A stage or option that does not exist yet: exit 3."""
+
+    exit_code = 3
