@@ -174,3 +174,36 @@ def test_lfcc_eval_without_a_model_says_what_to_do(tiny_data, tmp_path):
     garbage.write_bytes(b"not a checkpoint")
     r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint={garbage}", root=tmp_path)
     assert r.returncode == 2 and "not a readable lfcc checkpoint" in r.stderr
+
+
+@pytest.mark.slow
+def test_lfcc_eval_takes_published_weights_as_dlf_and_scores_them_as_their_own_checkpoint(evaluated, tmp_path):
+    from pipeline.model.dlf_weights import to_dlf
+
+    out, store, _ = evaluated
+    state = torch.load(checkpoint(out), weights_only=True)
+    weights = tmp_path / "published.pt"
+    torch.save(to_dlf(state["model"]), weights)
+    r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint=dlf:{weights}", "eval.timing_repeats=1",
+                 root=out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "| published reference weights |" in r.stdout
+    ours = json.loads((out / "eval" / "demo-v1" / "default" / "test" / "metrics.json").read_text())["summary"]
+    theirs = json.loads((out / "eval" / "demo-v1" / "published-reference-weights" / "test" / "metrics.json")
+                        .read_text())
+    for key in ("n1_mm", "n2_mm", "end_n1_mm", "end_n2_mm", "h10_error_mm"):
+        assert theirs["summary"][key] == pytest.approx(ours[key], rel=1e-6), key
+    assert len(theirs["meta"]["load_average"]) == 3
+
+
+def test_lfcc_eval_refuses_a_wrong_dlf_file(tiny_data, tmp_path):
+    from pipeline.model.dlf_weights import to_dlf
+
+    _, store = tiny_data
+    r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint=dlf:{tmp_path / 'none.pt'}", root=tmp_path)
+    assert r.returncode == 2 and "no such weights file" in r.stderr and "Traceback" not in r.stderr
+    narrow = CConvNet().state_dict()
+    narrow["conv1.kernel"] = narrow["conv1.kernel"][..., :8]
+    torch.save(to_dlf(narrow), tmp_path / "narrow.pt")
+    r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint=dlf:{tmp_path / 'narrow.pt'}", root=tmp_path)
+    assert r.returncode == 2 and "conv1.kernel has shape" in r.stderr and "Traceback" not in r.stderr

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import platform
 import statistics
 import time
@@ -28,8 +29,10 @@ def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
 
 
 def machine() -> dict:
+    """Where a timing was taken; the load average says whether the (shared) machine was quiet."""
     return {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
-            "threads": torch.get_num_threads()}
+            "threads": torch.get_num_threads(), "cpus": os.cpu_count(),
+            "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 
 def write_results(out: Path, name: str, result, table: str, run) -> Path:

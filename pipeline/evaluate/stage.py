@@ -18,9 +18,9 @@ import torch
 from pipeline import tables, tracking
 from pipeline.bench.timing import machine
 from pipeline.evaluate import protocol
-from pipeline.model.checkpoint import TrainedModel, trained_model
+from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import Paths, atomic_write_text, model_dir
+from pipeline.paths import Paths, atomic_write_text
 from pipeline.store.zarr_store import Store
 
 BASELINES = ("baseline", "baseline_end")
@@ -29,29 +29,6 @@ HORIZON_KEYS = ("error_mm", "chamfer_mm", "density_error", "compression_pred", "
 
 class EvalInputError(UserInputError):
     """Something eval was pointed at is missing or wrong; the message says what and how to fix it."""
-
-
-def resolve_checkpoint(cfg) -> Path:
-    """eval.checkpoint: null (this config's training run), a file, or runs:/<mlflow run id>."""
-    ref = cfg.eval.checkpoint
-    if ref is None:
-        path = model_dir(cfg) / "last.pt"
-        if not path.exists():
-            raise EvalInputError(f"no checkpoint at {path}: train this model first (`lfcc train` with the same "
-                                 f"dataset and experiment), or set eval.checkpoint=PATH or "
-                                 f"eval.checkpoint=runs:/RUN_ID")
-        return path
-    if str(ref).startswith("runs:/"):
-        run_id = str(ref)[len("runs:/"):].strip("/").split("/")[0]
-        dst = Paths.from_config(cfg.paths).eval / "downloads" / run_id
-        try:
-            return tracking.download_artifact(cfg, run_id, "checkpoints/last.pt", dst)
-        except FileNotFoundError as err:
-            raise EvalInputError(str(err)) from None
-    path = Path(ref).expanduser()
-    if not path.is_file():
-        raise EvalInputError(f"eval.checkpoint={ref}: no such file (give a last.pt written by `lfcc train`)")
-    return path
 
 
 def test_scenes(cfg) -> tuple[Store, list[str]]:
@@ -172,13 +149,13 @@ def rollout_curve(scenes: list[dict]) -> dict[int, float]:
     return {k: sum(v) / len(v) for k, v in sorted(by_frame.items())}
 
 
-def evaluate(cfg, tm: TrainedModel, checkpoint: Path, store: Store, scene_ids: list[str], device,
+def evaluate(cfg, tm: TrainedModel, checkpoint: str, store: Store, scene_ids: list[str], device,
              tr) -> tuple[dict, str]:
     net = tm.net.to(device)
     ecfg = cfg.eval
     per_scene = [evaluate_scene(net, store, sid, ecfg, device) for sid in scene_ids]
     summary = summarize(per_scene, list(ecfg.horizons))
-    meta = {**machine(), "device": str(device), "model": tm.label, "checkpoint": str(checkpoint),
+    meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": checkpoint,
             "iteration": tm.iteration, "model_run_id": tm.run_id, "store": str(store.path),
             "split": ecfg.split, "init_stride": ecfg.init_stride, "sequence_end_frames": ecfg.sequence_end_frames,
             "timing_repeats": ecfg.timing_repeats, "model_config": tm.config["model"],
@@ -186,19 +163,18 @@ def evaluate(cfg, tm: TrainedModel, checkpoint: Path, store: Store, scene_ids: l
     for frame, err in rollout_curve(per_scene).items():
         tr.log_metric("rollout_error_mm", err, step=frame)
     tr.log_metrics({k: v for k, v in summary.items() if v is not None})
-    return {"summary": summary, "meta": meta, "per_scene": per_scene}, report_tables(tm.label, summary, meta,
+    return {"summary": summary, "meta": meta, "per_scene": per_scene}, report_tables(tm.title, summary, meta,
                                                                                       list(ecfg.horizons))
 
 
 def run(cfg) -> Path:
-    checkpoint = resolve_checkpoint(cfg)
-    tm = trained_model(checkpoint)
+    tm, checkpoint = load_model(cfg, cfg.eval.checkpoint)
     store, scene_ids = test_scenes(cfg)
     dataset = store.label
     out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
     device = torch_device(cfg.train.device)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
-            "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": str(checkpoint), "lfcc.device": str(device),
+            "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": checkpoint, "lfcc.device": str(device),
             "lfcc.threads": torch.get_num_threads()}
     with tracking.stage_run(cfg, "eval", run_name=f"eval-{tm.label}", parent_run_id=tm.run_id, tags=tags) as tr:
         result, text = evaluate(cfg, tm, checkpoint, store, scene_ids, device, tr)

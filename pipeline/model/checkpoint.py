@@ -1,19 +1,22 @@
-"""Reading training checkpoints (written by `lfcc train`) and building their model.
+"""Reading training checkpoints (written by `lfcc train`) and building their model; the one
+resolver of the model references that eval, rollout and the sweeps take.
 
 A checkpoint is a dict of tensors and plain values; it is loaded with weights_only=True,
 so nothing in it is unpickled. It carries the resolved config it was trained with, so
-evaluating it needs no matching overrides.
+evaluating it needs no matching overrides. `dlf:<file>` is the reference implementation's
+published weights (DeepLagrangianFluids), built as the paper's network.
 """
 from __future__ import annotations
 
 from pipeline.errors import UserInputError
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
+from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
@@ -41,13 +44,22 @@ def load_checkpoint(path: Path) -> dict:
     return state
 
 
+DLF_PREFIX, RUNS_PREFIX = "dlf:", "runs:/"
+PUBLISHED_LABEL, PUBLISHED_TITLE = "published-reference-weights", "published reference weights"
+PUBLISHED_ITERATIONS = 50000  # the reference's recipe (NOTES §4), on a GPU
+
+
 @dataclass
 class TrainedModel:
     net: torch.nn.Module
-    label: str  # the training run's name: default, ablation_no_window, pcnn, ...
+    label: str  # the training run's name: default, ablation_no_window, pcnn, ...; a folder name
     run_id: str | None  # the MLflow run that trained it
     iteration: int
     config: dict  # the resolved training config
+    title: str = ""  # what tables call it (the label unless it says more)
+
+    def __post_init__(self) -> None:
+        self.title = self.title or self.label
 
 
 def trained_model(path: Path) -> TrainedModel:
@@ -64,3 +76,52 @@ def trained_model(path: Path) -> TrainedModel:
     net.eval()
     return TrainedModel(net, cfg.tracking.run_name or "default", state.get("run_id"), int(state["iteration"]),
                         OmegaConf.to_container(cfg))
+
+
+def published_model(path: Path) -> TrainedModel:
+    """The paper's network with the reference implementation's published weights (a DLF state_dict)."""
+    from pipeline.config import ModelConfig
+
+    model_cfg = ModelConfig()
+    net = build_model(OmegaConf.structured(model_cfg))
+    load_dlf_file(path, net)
+    net.eval()
+    config = {"model": asdict(model_cfg), "weights": str(path), "train": {"iterations": PUBLISHED_ITERATIONS}}
+    return TrainedModel(net, PUBLISHED_LABEL, None, PUBLISHED_ITERATIONS, config, PUBLISHED_TITLE)
+
+
+def resolve_checkpoint(cfg, ref: str | None) -> Path:
+    """A training checkpoint's file: null (this config's training run), a path, or runs:/<mlflow run id>."""
+    from pipeline import tracking
+    from pipeline.paths import Paths, model_dir
+
+    if ref is None:
+        path = model_dir(cfg) / "last.pt"
+        if not path.exists():
+            raise CheckpointError(f"no checkpoint at {path}: train this model first (`lfcc train` with the same "
+                                  f"dataset and experiment), or name one: a path, runs:/RUN_ID or dlf:WEIGHTS_FILE")
+        return path
+    if ref.startswith(RUNS_PREFIX):
+        run_id = ref[len(RUNS_PREFIX):].strip("/").split("/")[0]
+        dst = Paths.from_config(cfg.paths).eval / "downloads" / run_id
+        try:
+            return tracking.download_artifact(cfg, run_id, "checkpoints/last.pt", dst)
+        except FileNotFoundError as err:
+            raise CheckpointError(str(err)) from None
+    path = Path(ref).expanduser()
+    if not path.is_file():
+        raise CheckpointError(f"{ref}: no such file (give a last.pt written by `lfcc train`, runs:/RUN_ID, "
+                              f"or dlf:WEIGHTS_FILE for the published reference weights)")
+    return path
+
+
+def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
+    """(the model, where it came from) for any model reference: null, a path, runs:/ID or dlf:FILE."""
+    if ref is not None and str(ref).startswith(DLF_PREFIX):
+        path = Path(str(ref)[len(DLF_PREFIX):]).expanduser()
+        if not path.is_file():
+            raise CheckpointError(f"{ref}: no such weights file (dlf: takes the path of DeepLagrangianFluids' "
+                                  f"published state_dict, e.g. dlf:pretrained_model_weights.pt)")
+        return published_model(path), str(path)
+    path = resolve_checkpoint(cfg, None if ref is None else str(ref))
+    return trained_model(path), str(path)
