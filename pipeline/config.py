@@ -73,7 +73,10 @@ class TrackingConfig:
 class ViscosityConfig:
     method: str = "weiler_2018"
     coefficient: list[float] = field(default_factory=lambda: [0.01, 0.01])  # sampled uniformly
-    boundary_coefficient: float = 0.0
+    boundary_coefficient: Optional[float] = 0.0  # Weiler 2018's viscosityBoundary; null for other methods
+    # the implicit solvers' (Bender-Koschier 2017, Weiler 2018) iteration cap and tolerance; null: the solver's
+    max_iterations: Optional[int] = None
+    max_error: Optional[float] = None
 
     def __post_init__(self) -> None:
         _choice("scene.effects.viscosity.method", self.method, VISCOSITY_METHODS)

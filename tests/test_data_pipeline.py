@@ -166,4 +166,37 @@ def test_effects_on_and_off_reach_the_solver_and_run(tiny_data, tmp_path):
     assert result["solver_methods"] == {"viscosity": 0, "surface_tension": 2, "vorticity": 0, "drag": 1}
     material = json.loads((tmp_path / "scene.json").read_text())["Materials"][0]
     assert material["viscosityMethod"] == 0 and material["surfaceTensionMethod"] == 2
-    assert material["surfaceTension"] == 0.05 and "viscosity" not in material
+    assert material["Akinci et al. 2013"] == {"surfaceTension": 0.05} and "viscosity" not in material
+    assert result["solver_parameters"] == {"surface_tension": {"surfaceTension": pytest.approx(0.05)},
+                                           "drag": {"drag": pytest.approx(0.01)}}
+
+
+def test_the_dlf2020_preset_runs_what_it_asks_for_at_the_old_rest_density(tmp_path):
+    """Akinci walls, fixed 1 ms, DFSPH and Bender-Koschier limits read back from the solver; our 2r lattice reads
+    0.8 of the rest density (a particle's volume is 0.8 (2r)^3, as in the 2019 solver), so the fluid packs to
+    1/0.8 more particles per volume (measured on 16-s scenes in docs/ground-truth.md)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from pipeline import config
+    from pipeline.paths import CONF_DIR
+    from pipeline.scenes.sampling import sample_scene
+    from pipeline.scenes.spec import Body
+
+    config.register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="data", overrides=["dataset=paper"])
+    effects = sample_scene(cfg.scene, "x", "test", 0, 1.0, 10).effects
+    spec = SceneSpec("rest", "test", 0, "box_small", [Body("cube", 0.55, np.eye(3).tolist(), [0.0, 0.3, 0.0],
+                                                           [0.0, 0.0, 0.0])], 0.025, 1000.0, 0.01, 100, effects)
+    solver = OmegaConf.to_container(cfg.solver, resolve=True)
+    result = gt_stage.run_worker(tmp_path, spec, solver, "k", 600, SilentBar())
+    assert result["status"] == "ok", result.get("error")
+    setup = result["solver_setup"]
+    assert setup["boundary_method"] == 0 and setup["maxError"] == pytest.approx(0.01)
+    assert setup["maxErrorV"] == pytest.approx(0.1) and setup["particle_volume"] == pytest.approx(0.8 * 0.05 ** 3)
+    assert result["solver_parameters"]["viscosity"] == {"viscosity": pytest.approx(0.01),
+                                                        "viscoMaxIter": 200, "viscoMaxError": pytest.approx(0.05)}
+    pos, density = np.load(tmp_path / "positions.npy"), np.load(tmp_path / "density.npy")
+    middle = np.linalg.norm(pos[1] - np.median(pos[1], 0), axis=1) < 0.1
+    assert density[1][middle].mean() == pytest.approx(800, rel=0.02)

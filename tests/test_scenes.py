@@ -74,13 +74,18 @@ def test_effects_map_to_exactly_the_methods_asked_for():
     assert all(off[k] == 0 for k in ("viscosityMethod", "surfaceTensionMethod", "vorticityMethod", "dragMethod"))
     on = fx.material({"viscosity": {"method": "weiler_2018", "coefficient": 0.02},
                       "surface_tension": {"method": "akinci_2013", "coefficient": 0.05}}, 1000.0)
-    assert on["viscosityMethod"] == 6 and on["viscosity"] == 0.02
-    assert on["surfaceTensionMethod"] == 2 and on["surfaceTension"] == 0.05
-    assert on["vorticityMethod"] == 0 and on["dragMethod"] == 0
+    # 2.19 reads a method's parameters only from the block named after the method
+    assert on["viscosityMethod"] == 6 and on["Weiler et al. 2018"] == {"viscosity": 0.02}
+    assert on["surfaceTensionMethod"] == 2 and on["Akinci et al. 2013"] == {"surfaceTension": 0.05}
+    assert on["vorticityMethod"] == 0 and on["dragMethod"] == 0 and "viscosity" not in on
     with pytest.raises(ValueError, match="ignore"):
         fx.check_material({**off, "viscosityTypo": 1})
     with pytest.raises(ValueError, match="valid viscosity method"):
         fx.check_material({**off, "viscosityMethod": 9})
+    with pytest.raises(ValueError, match="is ignored: viscosityMethod is 0"):
+        fx.check_material({**off, "Weiler et al. 2018": {"viscosity": 0.3}})
+    with pytest.raises(ValueError, match="would ignore: viscoTypo"):
+        fx.check_material({**on, "Weiler et al. 2018": {"viscoTypo": 0.3}})
 
 
 @pytest.mark.parametrize("edit, message", [

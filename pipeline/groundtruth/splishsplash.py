@@ -27,6 +27,8 @@ from pipeline.groundtruth import effects as fx
 BOUNDARY_METHODS = {"akinci_2012": 0, "koschier_2017": 1, "bender_2019": 2, "nogina_sellan_2026": 3}
 EFFECT_GETTERS = {"viscosity": "getViscosityMethod", "surface_tension": "getSurfaceTensionMethod",
                   "vorticity": "getVorticityMethod", "drag": "getDragMethod"}
+EFFECT_OBJECTS = {"viscosity": "getViscosityBase", "surface_tension": "getSurfaceTensionBase",
+                  "vorticity": "getVorticityBase", "drag": "getDragBase"}
 FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
 
@@ -101,10 +103,11 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
             "timeStepSize": solver_cfg.dt, "stopAt": stop_time(spec),
             "gravitation": [0, -9.81, 0], "enableVTKExport": False, "enablePartioExport": False,
             "enableRigidBodyExport": False, "enableStateExport": False,
+            # 2.19 reads the pressure solver's settings only here (a "Simulation" block is ignored)
+            "DFSPH": {"maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,
+                      "maxIterations": solver_cfg.max_iterations, "maxIterationsV": solver_cfg.max_iterations_v,
+                      "enableDivergenceSolver": True},
         },
-        "Simulation": {"maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,
-                       "maxIterations": solver_cfg.max_iterations, "maxIterationsV": solver_cfg.max_iterations_v,
-                       "enableDivergenceSolver": True},
         "RigidBodies": [{"geometryFile": str(mesh_file), "translation": [0, 0, 0], "scale": [1, 1, 1],
                          "isDynamic": False, "isWall": True, "mapInvert": True, "mapThickness": 0.0,
                          "mapResolution": list(solver_cfg.map_resolution)}],
@@ -113,10 +116,28 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
     }
 
 
+DFSPH_KEYS = ("maxError", "maxErrorV", "maxIterations", "maxIterationsV")
+
+
 def expected_setup(spec, solver_cfg) -> dict[str, float]:
     radius = solver_radius(spec, solver_cfg)
     return {"boundary_method": BOUNDARY_METHODS[solver_cfg.boundary], "particle_radius": radius,
-            "support_radius": 4 * radius, "particle_volume": (2 * radius) ** 3, "density0": float(spec.density)}
+            "support_radius": 4 * radius, "particle_volume": (2 * radius) ** 3, "density0": float(spec.density),
+            "maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,
+            "maxIterations": solver_cfg.max_iterations, "maxIterationsV": solver_cfg.max_iterations_v}
+
+
+def _read_parameters(obj, keys) -> dict[str, float]:
+    """Values of a solver object's parameters by their scene-file keys (SPlisHSPlasH's ParameterObject)."""
+    ids = {obj.getName(i): i for i in range(obj.numParameters())}
+    missing = [k for k in keys if k not in ids]
+    if missing:
+        raise RuntimeError(f"{type(obj).__name__} has no parameters {missing} (it has {sorted(ids)})")
+    out = {}
+    for key in keys:
+        kind = obj.getType(ids[key])
+        out[key] = float(obj.getValueFloat(ids[key]) if kind in (obj.FLOAT, obj.DOUBLE) else obj.getValueInt(ids[key]))
+    return out
 
 
 def stop_time(spec) -> float:
@@ -144,12 +165,19 @@ class Simulation:
     def active_methods(self) -> dict[str, int]:
         return {name: int(getattr(self.fm, getter)()) for name, getter in EFFECT_GETTERS.items()}
 
+    def active_parameters(self, wanted: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+        """The values the solver runs for the named parameters of each effect ({effect: {solver key: value}})."""
+        return {effect: _read_parameters(getattr(self.fm, EFFECT_OBJECTS[effect])(), keys)
+                for effect, keys in wanted.items()}
+
     def active_setup(self) -> dict[str, float]:
         """What the solver really runs, read back after set-up (unknown keys are ignored silently)."""
+        ts = self.sim.getTimeStep()
         return {"boundary_method": int(self.sim.getBoundaryHandlingMethod()),
                 "particle_radius": float(self.sim.getParticleRadius()),
                 "support_radius": float(self.sim.getSupportRadius()),
-                "particle_volume": float(self.fm.getVolume(0)), "density0": float(self.fm.getDensity0())}
+                "particle_volume": float(self.fm.getVolume(0)), "density0": float(self.fm.getDensity0()),
+                **_read_parameters(ts, DFSPH_KEYS)}
 
     def check_setup(self, expected: dict[str, float]) -> dict[str, float]:
         """The read-back set-up, or RuntimeError naming what differs from `expected`."""

@@ -8,6 +8,7 @@ A crash, a non-finite value or a wrong solver set-up ends it with a non-zero sta
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -58,6 +59,10 @@ def simulate(job: Path) -> dict:
     if active != expected:
         raise RuntimeError(f"the solver runs effect methods {active}, the scene asks for {expected}")
     setup = sim.check_setup(sph.expected_setup(spec, solver))
+    wanted = fx.expected_parameters(spec.effects)
+    parameters = sim.active_parameters(wanted)
+    if not _same(parameters, wanted):
+        raise RuntimeError(f"the solver runs effect parameters {parameters}, the scene asks for {wanted}")
     sim.set_state(pos0, vel0)
     start = time.perf_counter()
     stamps = np.zeros(frames)
@@ -87,8 +92,14 @@ def simulate(job: Path) -> dict:
             "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
             "fraction_outside": containers.fraction_outside(container, out["positions"], spec.particle_radius),
-            "solver_methods": active, "solver_setup": setup,
+            "solver_methods": active, "solver_setup": setup, "solver_parameters": parameters,
             "threads": int(solver.threads)}
+
+
+def _same(active: dict[str, dict[str, float]], wanted: dict[str, dict[str, float]]) -> bool:
+    """Equal up to the solver's float32."""
+    return active.keys() == wanted.keys() and all(
+        math.isclose(active[e][k], v, rel_tol=1e-6, abs_tol=1e-9) for e in wanted for k, v in wanted[e].items())
 
 
 def main() -> int:

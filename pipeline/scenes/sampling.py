@@ -94,7 +94,7 @@ def sample_scene(scene_cfg, scene_id: str, split: str, seed: int, duration: floa
         if e is None:
             effects[name] = None
             continue
-        params = {k: v for k, v in e.items() if k != "coefficient"}
+        params = {k: v for k, v in e.items() if k != "coefficient" and v is not None}
         coef = e.coefficient
         if isinstance(coef, (int, float)):
             params["coefficient"] = float(coef)
