@@ -1,9 +1,8 @@
 """`lfcc data`: scenes -> ground truth -> store -> verify, as one parent MLflow run."""
 from __future__ import annotations
 
-from pipeline.errors import StageFailed
-
 from pipeline import tracking
+from pipeline.errors import StageFailed
 from pipeline.groundtruth import stage as groundtruth
 from pipeline.scenes import stage as scenes
 from pipeline.store import stage as store_stage

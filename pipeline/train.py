@@ -10,8 +10,6 @@ torchrun every rank trains on its own share of the windows and gradients are ave
 """
 from __future__ import annotations
 
-from pipeline.errors import StageFailed
-
 import os
 import time
 from pathlib import Path
@@ -22,6 +20,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.errors import StageFailed
 from pipeline.evaluate.metrics import mean_distance_mm
 from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint
 from pipeline.model.factory import build_model, torch_device

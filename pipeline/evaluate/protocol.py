@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from pipeline.bench.timing import median_ms
 from pipeline.evaluate import metrics
@@ -131,7 +132,7 @@ def rollout(stepper: Stepper, cloud_every: int, horizons: list[int]) -> tuple[li
     """
     scene, rows, step_ms = stepper.scene, [], []
     pos, vel = scene.state(0, stepper.device)
-    for k in range(1, scene.num_frames):
+    for k in tqdm(range(1, scene.num_frames), desc=f"rollout {scene.scene_id}", unit="frame", leave=False):
         stepper.sync()
         t0 = time.perf_counter()
         pos, vel = stepper(pos, vel)

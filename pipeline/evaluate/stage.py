@@ -6,17 +6,17 @@ and as eval_<split>_* metrics on the training run itself.
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 import json
 import math
 import statistics
 from pathlib import Path
 
 import torch
+from tqdm import tqdm
 
 from pipeline import tables, tracking
 from pipeline.bench.timing import machine
+from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
 from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
@@ -153,7 +153,7 @@ def evaluate(cfg, tm: TrainedModel, checkpoint: str, store: Store, scene_ids: li
              tr) -> tuple[dict, str]:
     net = tm.net.to(device)
     ecfg = cfg.eval
-    per_scene = [evaluate_scene(net, store, sid, ecfg, device) for sid in scene_ids]
+    per_scene = [evaluate_scene(net, store, sid, ecfg, device) for sid in tqdm(scene_ids, desc="scenes", unit="scene")]
     summary = summarize(per_scene, list(ecfg.horizons))
     meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": checkpoint,
             "iteration": tm.iteration, "model_run_id": tm.run_id, "store": str(store.path),

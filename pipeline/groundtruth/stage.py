@@ -6,8 +6,6 @@ go on. Exit status 1 when any scene failed.
 """
 from __future__ import annotations
 
-from pipeline.errors import StageFailed
-
 import hashlib
 import json
 import subprocess
@@ -21,6 +19,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.errors import StageFailed
 from pipeline.groundtruth.splishsplash import solver_threads_env
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.scenes.spec import SceneSpec

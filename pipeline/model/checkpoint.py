@@ -8,14 +8,13 @@ published weights (DeepLagrangianFluids), built as the paper's network.
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
+from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
 

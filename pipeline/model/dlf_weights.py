@@ -7,11 +7,11 @@ Files are read with weights_only=True: never unpickled.
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 from pathlib import Path
 
 import torch
+
+from pipeline.errors import UserInputError
 
 GRAVITY = torch.tensor([0.0, -9.81, 0.0])
 CONVS = ("conv0_fluid", "conv0_obstacle", "conv1", "conv2", "conv3")

@@ -4,13 +4,12 @@ accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first), 
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 import json
 from pathlib import Path
 
 from pipeline import tracking
 from pipeline.bench import groundtruth as effect_bench
+from pipeline.errors import UserInputError
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report import paper_tables, sweep
 

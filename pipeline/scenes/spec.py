@@ -1,8 +1,6 @@
 """SceneSpec: a validated, versioned JSON document holding everything needed to rerun a scene."""
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -11,6 +9,7 @@ from typing import Any, Optional
 import numpy as np
 
 from pipeline import config
+from pipeline.errors import UserInputError
 from pipeline.paths import atomic_write_text
 from pipeline.scenes import containers, shapes
 

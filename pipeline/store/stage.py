@@ -1,8 +1,6 @@
 """`lfcc shard` (ground truth -> zarr store) and `lfcc data verify`."""
 from __future__ import annotations
 
-from pipeline.errors import StageFailed, UserInputError
-
 import json
 import sys
 from pathlib import Path
@@ -10,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import tracking
+from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.stage import job_dir, read_result
 from pipeline.scenes.stage import load_index
 from pipeline.store.verify import verify_store

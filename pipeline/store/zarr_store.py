@@ -15,8 +15,6 @@ stale staging folder, which the next run removes and redoes. Only this package i
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 import hashlib
 import json
 import os
@@ -27,6 +25,7 @@ from typing import Any
 import numpy as np
 import zarr
 
+from pipeline.errors import UserInputError
 from pipeline.paths import atomic_write_text
 
 FORMAT, VERSION = "lfcc.store", 1
