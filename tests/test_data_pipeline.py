@@ -200,3 +200,9 @@ def test_the_dlf2020_preset_runs_what_it_asks_for_at_the_old_rest_density(tmp_pa
     pos, density = np.load(tmp_path / "positions.npy"), np.load(tmp_path / "density.npy")
     middle = np.linalg.norm(pos[1] - np.median(pos[1], 0), axis=1) < 0.1
     assert density[1][middle].mean() == pytest.approx(800, rel=0.02)
+
+
+def test_a_worker_killed_from_outside_is_not_called_a_solver_crash():
+    assert gt_stage.exit_reason(-int(signal.SIGSEGV)) == "solver process ended by SIGSEGV (a solver crash)"
+    assert "killed from outside" in gt_stage.exit_reason(-int(signal.SIGKILL))
+    assert gt_stage.exit_reason(1) == "solver process exited with 1"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -81,13 +82,24 @@ def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: floa
         atomic_write_text(job / "result.json", json.dumps(result, indent=1))
         return result
     if not error:
-        error = (f"timed out after {timeout:.0f} s" if elapsed >= timeout else f"solver process exited with {code}"
-                 + (" (killed by a signal: a solver crash)" if code < 0 else ""))
+        error = f"timed out after {timeout:.0f} s" if elapsed >= timeout else exit_reason(code)
     tail = log_path.read_text().splitlines()[-15:]
     result = {"status": "failed", "scene_id": spec.scene_id, "error": error, "log": str(log_path), "log_tail": tail,
               "job_key": key}
     atomic_write_text(job / "result.json", json.dumps(result, indent=1))
     return result
+
+
+CRASH_SIGNALS = {signal.SIGSEGV, signal.SIGABRT, signal.SIGBUS, signal.SIGFPE, signal.SIGILL}
+
+
+def exit_reason(code: int) -> str:
+    """Why a worker ended with `code`: a solver crash (SIGSEGV, ...) or a kill from outside (SIGKILL, SIGTERM)."""
+    if code >= 0:
+        return f"solver process exited with {code}"
+    sig = signal.Signals(-code)
+    why = "a solver crash" if sig in CRASH_SIGNALS else "killed from outside: out of memory, or by a user"
+    return f"solver process ended by {sig.name} ({why})"
 
 
 def selected_specs(cfg) -> list[SceneSpec]:
