@@ -1,4 +1,5 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
+import dataclasses
 import itertools
 import sys
 
@@ -112,6 +113,87 @@ def test_gradients_match_autograd_through_reference():
         grads.append([inp.grad, out.grad, Wr.grad, fr.grad])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+
+
+# float32 extents where a window 1 - 4 |d|^2 (1/e)^2 with a rounded 1/e left ~1e-22 at |d| = R
+BOUNDARY_EXTENTS = [0.04, 0.09, 0.18, 0.21, 0.36]
+WINDOW_ONLY = ConvOptions((1, 1, 1), "linear", "ball_to_cube_volume_preserving", True, "poly6", False)
+
+
+def conv_and_grads(impl, W, f, inp, out, extents, nb, options):
+    """Output and the gradients of its weighted sum with respect to W, f, inp, out, extents."""
+    leaves = [torch.as_tensor(t).detach().clone().requires_grad_() for t in (W, f, inp, out, extents)]
+    if impl == "reference":
+        y = reference.continuous_conv(*leaves, neighbour_lists(nb), options)
+    else:
+        geometry = cconv_geometry(*leaves[2:], nb, options, backend=impl)
+        y = cconv_apply(*leaves[:2], geometry, backend=impl)
+    (y * torch.arange(1, y.numel() + 1, dtype=y.dtype).view_as(y)).sum().backward()
+    return y.detach(), [t.grad for t in leaves]
+
+
+def points_at_radius(extent):
+    """A query at the origin and six float32 input points at exactly R = extent / 2 along the axes."""
+    R = torch.tensor(extent, dtype=torch.float32) / 2
+    return torch.cat([torch.eye(3), -torch.eye(3)]) * R, torch.zeros(1, 3)
+
+
+@pytest.mark.parametrize("impl", ["compiled", "torch", "reference"])
+@pytest.mark.parametrize("extent", BOUNDARY_EXTENTS)
+def test_poly6_window_is_zero_at_the_radius(extent, impl):
+    """All neighbours at R: psi = 0, so normalize leaves the zero sum (Open3D: 0), not their average."""
+    inp, out = points_at_radius(extent)
+    nb = radius_search(inp, out, extent / 2)
+    assert nb.counts.tolist() == [6]
+    options = dataclasses.replace(WINDOW_ONLY, normalize=True)
+    y, grads = conv_and_grads(impl, torch.ones(1, 1, 1, 1, 1), torch.ones(6, 1), inp, out, torch.tensor(extent), nb,
+                              options)
+    assert torch.equal(y, torch.zeros(1, 1))
+    for grad in grads:
+        assert torch.equal(grad, torch.zeros_like(grad))
+
+
+@pytest.mark.parametrize("impl", ["compiled", "torch", "reference"])
+@pytest.mark.parametrize("extent", BOUNDARY_EXTENTS)
+def test_neighbours_at_the_radius_change_no_value_or_gradient(extent, impl):
+    at_radius, out = points_at_radius(extent)
+    inner = torch.tensor([[0.3, -0.2, 0.25]]) * extent
+    g = torch.Generator().manual_seed(9)
+    W = torch.randn(4, 4, 4, 2, 3, generator=g)
+    f = torch.randn(7, 2, generator=g)
+    options = ConvOptions(normalize=True)
+    results = []
+    for inp, feats in ((torch.cat([inner, at_radius]), f), (inner, f[:1])):
+        nb = radius_search(inp, out, extent / 2)
+        results.append(conv_and_grads(impl, W, feats, inp, out, torch.tensor(extent), nb, options))
+    (y, grads), (y_inner, grads_inner) = results
+    torch.testing.assert_close(y, y_inner, rtol=1e-6, atol=0)
+    W_grad, f_grad, inp_grad, out_grad, extent_grad = grads
+    for with_boundary, alone in zip((W_grad, f_grad[:1], inp_grad[:1], out_grad, extent_grad), grads_inner):
+        torch.testing.assert_close(with_boundary, alone, rtol=1e-6, atol=1e-9)
+    assert torch.equal(f_grad[1:], torch.zeros(6, 2)) and torch.equal(inp_grad[1:], torch.zeros(6, 3))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_window_compiled_equals_torch_exactly_near_the_radius(dtype):
+    """Pairs on the sphere |d| = R and one ulp in and out: the same window bit for bit, 0 where |d|^2 = R^2."""
+    g = torch.Generator().manual_seed(12)
+    out = torch.rand(100, 3, generator=g, dtype=dtype)
+    extent = torch.tensor(0.09, dtype=dtype)
+    dirs = torch.nn.functional.normalize(torch.randn(100, 3, generator=g, dtype=dtype), dim=1)
+    on_sphere = out + extent / 2 * dirs
+    inp = torch.cat([on_sphere, torch.nextafter(on_sphere, out), torch.nextafter(on_sphere, 2 * on_sphere - out)])
+    nb = radius_search(inp, out, float(extent) / 2)
+    W, f = torch.ones(1, 1, 1, 1, 1, dtype=dtype), torch.ones(300, 1, dtype=dtype)
+    (y, grads), (y_torch, grads_torch) = [conv_and_grads(impl, W, f, inp, out, extent, nb, WINDOW_ONLY)
+                                          for impl in ("compiled", "torch")]
+    window = cconv_geometry(inp, out, extent, nb, WINDOW_ONLY).corner_weight[:, 0]
+    assert torch.equal(window, cconv_geometry(inp, out, extent, nb, WINDOW_ONLY, backend="torch").corner_weight[:, 0])
+    near = window[nb.index % 100 == torch.repeat_interleave(torch.arange(100), nb.counts)]  # a query's own points
+    assert (near == 0).any() and (near > 0).any() and float(near.max()) < 1e-12
+    torch.testing.assert_close(y, y_torch, rtol=1e-12, atol=0)
+    for a, b in zip(grads, grads_torch):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=0)
 
 
 SINGULAR = {  # offsets of the input point from the query, in exactly representable values

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from pipeline.ops import radius_search, reference
+from pipeline.ops import radius_search, reference, torch_impl
 
 
 def as_lists(nb):
@@ -66,6 +66,57 @@ def test_torch_backend_matches_compiled():
     a = radius_search(pts, pts[:100], 0.12, True)
     b = radius_search(pts, pts[:100], 0.12, True, backend="torch")
     assert as_lists(a) == as_lists(b)
+
+
+def pairs_and_sqdist(nb):
+    """(query, point) pairs in a fixed order, and their squared distances."""
+    row = torch.repeat_interleave(torch.arange(nb.counts.numel()), nb.counts)
+    order = torch.argsort(row * (int(nb.index.max()) + 1) + nb.index)
+    return torch.stack([row, nb.index], 1)[order], nb.sqdist[order]
+
+
+def test_float32_lattice_at_its_spacing_is_inclusive():
+    """Open3D's test |d|^2 <= float32(r) * float32(r), not float32(r * r), one ulp smaller for r = 0.1."""
+    axis = torch.arange(6, dtype=torch.float32) * 0.1
+    pts = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    r = torch.tensor(0.1, dtype=torch.float32)
+    diff = pts[None] - pts[:, None]
+    d2 = (diff * diff).sum(-1)  # pairs near r differ along one axis: exact in any summation order
+    inclusive = int((d2 <= r * r).sum()) - len(pts)  # minus the query points themselves
+    assert inclusive > int((d2 <= torch.tensor(0.1 * 0.1, dtype=torch.float32)).sum()) - len(pts)
+    assert check_against_brute_force(pts, pts, 0.1, True).index.numel() == inclusive
+    assert radius_search(pts, pts, 0.1, True, backend="torch").index.numel() == inclusive
+
+
+def test_pair_at_float32_radius_across_two_cell_boundaries_is_found():
+    """The lowest point is the grid's origin; cells of edge 0.1 (not float32(0.1)) would put the query
+    and the far point, |dx| = float32(0.1), two cells apart (coordinates from a search for such a pair)."""
+    pts = torch.tensor([[-0.08999999612569809, 0, 0], [0.11000000685453415, 0, 0]], dtype=torch.float32)
+    query = torch.tensor([[0.010000002570450306, 0, 0]], dtype=torch.float32)
+    assert float(pts[1, 0] - query[0, 0]) == float(torch.tensor(0.1, dtype=torch.float32))
+    assert as_lists(check_against_brute_force(pts, query, 0.1, False)) == [[0, 1]]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_and_torch_agree_within_an_ulp_of_the_radius(dtype):
+    """Points on the sphere of radius r around each query, and one ulp inside and outside."""
+    radius = 0.07  # representable in neither dtype
+    g = torch.Generator().manual_seed(11)
+    queries = torch.rand(150, 3, generator=g, dtype=dtype)
+    dirs = torch.nn.functional.normalize(torch.randn(150, 3, generator=g, dtype=dtype), dim=1)
+    on_sphere = queries + torch.tensor(radius, dtype=dtype) * dirs
+    away = 2 * on_sphere - queries
+    points = torch.cat([on_sphere, torch.nextafter(on_sphere, queries), torch.nextafter(on_sphere, away)])
+    compiled = check_against_brute_force(points, queries, radius, False)
+    pairs, sqdist = pairs_and_sqdist(compiled)
+    torch_pairs, torch_sqdist = pairs_and_sqdist(radius_search(points, queries, radius, backend="torch"))
+    assert torch.equal(pairs, torch_pairs) and torch.equal(sqdist, torch_sqdist)
+    # the designed pairs straddle r^2: some in, some out, all within a few coordinate ulps of it
+    r = torch.tensor(radius, dtype=dtype)
+    designed = torch_impl.squared_norm(points - queries.repeat(3, 1))
+    inside = designed <= r * r
+    assert inside.any() and (~inside).any()
+    assert bool(((designed - r * r).abs() <= 8 * torch.finfo(dtype).eps * r).all())
 
 
 @pytest.mark.parametrize("bad, message", [

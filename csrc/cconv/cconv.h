@@ -13,7 +13,8 @@
 //   -> corner_weight [P, C] (positions' dtype), corner_index [P, C] int32 (flat filter tap);
 //   C = 8 (linear, linear_border) or 1 (nearest).
 //   u = grid coordinate of Lambda(2 d / extent) (mapping.h, interpolation.h);
-//   a = clamp((1 - |d|^2 / R^2)^3, 0, 1) with R = extent / 2 for "poly6", else 1;
+//   a = clamp((1 - |d|^2 / R^2)^3, 0, 1) with R = extent / 2 for "poly6", else 1; |d|^2 is
+//   squared_norm (radius_search.h), R^2 = R * R in the positions' dtype: a = 0 exactly at |d| = R;
 //   psi_q = sum of a over row q if normalize (Open3D: unchanged where psi_q == 0), else 1.
 // lfcc::cconv_geometry_backward(grad_corner_weight, <the same inputs>)
 //   -> grad_inp_positions [Nin,3], grad_out_positions [Nq,3], grad_extents (extents' shape).
@@ -32,6 +33,7 @@
 
 #include <cstdint>
 
+#include "../radius_search/radius_search.h"
 #include "interpolation.h"
 #include "mapping.h"
 
@@ -68,14 +70,16 @@ inline void pair_geometry(const GeometryOptions& o, const T* d, T e, bool grad, 
   map_to_cube(o.mapping, p, q, grad ? J : nullptr);
   for (int a = 0; a < 3; ++a) u[a] = grid_coordinate(q[a], o.K[a], o.align_corners);
   interpolate(o.interpolation, u, o.K, g.idx, g.w, grad ? dwdu : nullptr);
-  const T r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
   g.a = T(1);
   g.da[0] = g.da[1] = g.da[2] = T(0);
   if (o.window) {
-    const T t = T(1) - T(4) * r2 * inv_e * inv_e;
+    // r2 / R2 as Open3D forms it (its search's distance over (e/2)^2), so a pair at
+    // exactly R gets t = 0, not the residue of a rounded 1/e
+    const T R = T(0.5) * e, R2 = R * R;
+    const T t = T(1) - squared_norm(d) / R2;
     g.a = t > T(0) ? t * t * t : T(0);
     if (grad && t > T(0))
-      for (int j = 0; j < 3; ++j) g.da[j] = T(3) * t * t * (-T(8) * d[j] * inv_e * inv_e);
+      for (int j = 0; j < 3; ++j) g.da[j] = T(3) * t * t * (-T(2) * d[j] / R2);
   }
   if (!grad) return;
   T dudd[9];

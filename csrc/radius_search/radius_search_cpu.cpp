@@ -6,20 +6,21 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 namespace lfcc {
 namespace {
 
 constexpr int64_t kMaxCellsPerAxis = int64_t(1) << 20;
-// Cells of edge radius / kReach; a query scans (2 kReach + 1)^3 cells. kReach = 2
+// Cells of edge about radius / kReach; a query scans (2 kReach + 1)^3 cells. kReach = 2
 // (125 smaller cells) measured no faster than 27 cells of edge radius here.
 constexpr int64_t kReach = 1;
 
 template <typename T>
 class CellGrid {
  public:
-  CellGrid(const T* pts, int64_t n, double radius) : n_points_(n) {
+  CellGrid(const T* pts, int64_t n, double reach) : n_points_(n) {
     double lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
     for (int a = 0; a < 3; ++a) {
       lo[a] = n ? pts[a] : 0.0;
@@ -32,8 +33,8 @@ class CellGrid {
       }
     double span = 0;
     for (int a = 0; a < 3; ++a) span = std::max(span, hi[a] - lo[a]);
-    // cells no smaller than the radius, and few enough per axis for 64-bit keys
-    cell_ = std::max(radius / double(kReach), span / double(kMaxCellsPerAxis - 2 * kReach));
+    // cells no smaller than the reach (cell_reach), and few enough per axis for 64-bit keys
+    cell_ = std::max(reach / double(kReach), span / double(kMaxCellsPerAxis - 2 * kReach));
     if (!(cell_ > 0)) cell_ = 1;
     int64_t ncells = 1;
     for (int a = 0; a < 3; ++a) {
@@ -113,19 +114,28 @@ class CellGrid {
   std::vector<T> sorted_pts_;
 };
 
+// Cell edge for radius r: the largest per-axis |p - q| of a pair that passes the
+// rounded test squared_norm(d) <= r * r (under 2 ulps over r), plus the double
+// rounding of cell coordinates (under 2^-30 cells at 2^20 cells per axis), so every
+// such pair lies within the 27 cells scanned.
+template <typename T>
+double cell_reach(T r) {
+  return double(r) * (1 + 16 * double(std::numeric_limits<T>::epsilon()) + std::ldexp(1.0, -30));
+}
+
 template <typename T>
 void search(const at::Tensor& points, const at::Tensor& queries, double radius, bool ignore_query_point,
             at::Tensor& row_splits, at::Tensor& indices, at::Tensor& sqdist) {
   const int64_t n = points.size(0), m = queries.size(0);
   const T* pts = points.data_ptr<T>();
   const T* qs = queries.data_ptr<T>();
-  const CellGrid<T> grid(pts, n, radius);
-  const T r2 = T(radius * radius);
+  const T r = T(radius), r2 = r * r;
+  const CellGrid<T> grid(pts, n, cell_reach(r));
   auto visit = [&](int64_t qi, auto&& emit) {
     const T* q = qs + 3 * qi;
     grid.for_each_candidate(q, [&](const T* p, int64_t idx) {
-      const T dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
-      const T d2 = dx * dx + dy * dy + dz * dz;
+      const T d[3] = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
+      const T d2 = squared_norm(d);
       if (d2 > r2) return;
       if (ignore_query_point && p[0] == q[0] && p[1] == q[1] && p[2] == q[2]) return;
       emit(idx, d2);

@@ -88,7 +88,8 @@ def restrict_to_radii(neighbors: Neighbors, radii: torch.Tensor) -> Neighbors:
     """Keep only pairs within each query's own radius (for per-query extents)."""
     counts = neighbors.counts
     row = torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
-    keep = neighbors.sqdist <= radii.to(neighbors.sqdist.dtype)[row] ** 2
+    r = radii.to(neighbors.sqdist.dtype)[row]
+    keep = neighbors.sqdist <= r * r  # as radius_search compares
     new_counts = torch.zeros_like(counts).index_add_(0, row[keep], torch.ones_like(row[keep]))
     row_splits = torch.cat([counts.new_zeros(1), torch.cumsum(new_counts, 0)])
     return Neighbors(row_splits, neighbors.index[keep], neighbors.sqdist[keep])

@@ -13,13 +13,20 @@ from pipeline.ops.options import ConvOptions
 
 
 def radius_search(points, queries, radius, ignore_query_point=False):
-    """List of neighbour-index lists, one per query, ascending."""
+    """List of neighbour-index lists, one per query, ascending.
+
+    Each operation is rounded to the points' dtype (numpy scalars), in the order the
+    compiled op uses (csrc/radius_search/radius_search.h, "Rounding").
+    """
+    pts, qs = points.detach().numpy(), queries.detach().numpy()
+    r = pts.dtype.type(radius)
     result = []
-    for q in queries.tolist():
+    for q in qs:
         row = []
-        for i, p in enumerate(points.tolist()):
-            d2 = (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
-            if d2 <= radius * radius and not (ignore_query_point and p == q):
+        for i, p in enumerate(pts):
+            dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
+            d2 = dx * dx + (dy * dy + dz * dz)
+            if d2 <= r * r and not (ignore_query_point and (p == q).all()):
                 row.append(i)
         result.append(row)
     return result
@@ -114,7 +121,8 @@ def continuous_conv(filters, inp_features, inp_positions, out_positions, extents
             d = inp_positions[i] - out_positions[q]
             a = torch.ones((), dtype=d.dtype)
             if options.window == "poly6":
-                a = torch.clamp(1 - (d * d).sum() / (e / 2) ** 2, min=0) ** 3
+                r2 = d[0] * d[0] + (d[1] * d[1] + d[2] * d[2])
+                a = torch.clamp(1 - r2 / ((e / 2) * (e / 2)), min=0) ** 3
             psi = psi + a
             qc = map_point(list(2 * d / e), options.mapping)
             u = [grid_coordinate(c, k, options.align_corners) for c, k in zip(qc, K)]

@@ -15,15 +15,22 @@ from pipeline.ops.options import ConvOptions, Geometry, Neighbors
 _ELEMENTS_PER_CHUNK = 1 << 24
 
 
+def squared_norm(d: torch.Tensor) -> torch.Tensor:
+    """|d|^2 over the last axis, rounded as the compiled ops round it (radius_search.h, "Rounding")."""
+    return d[..., 0] * d[..., 0] + (d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+
 def radius_search(points: torch.Tensor, queries: torch.Tensor, radius: float, ignore_query_point: bool) -> Neighbors:
     m, n = queries.shape[0], points.shape[0]
     step = max(1, _ELEMENTS_PER_CHUNK // max(n, 1))
+    radius_t = torch.tensor(radius, dtype=points.dtype, device=points.device)
+    r2 = radius_t * radius_t  # in the points' dtype, as the compiled op (not the dtype's rounding of radius**2)
     rows, cols, dists = [], [], []
     for s in range(0, m, step):
         q = queries[s:s + step]
         diff = points[None, :, :] - q[:, None, :]
-        d2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1] + diff[..., 2] * diff[..., 2]
-        mask = d2 <= radius * radius
+        d2 = squared_norm(diff)
+        mask = d2 <= r2
         if ignore_query_point:
             mask &= ~(diff == 0).all(dim=-1)
         r, c = torch.nonzero(mask, as_tuple=True)
@@ -143,7 +150,8 @@ def cconv_geometry(inp_positions, out_positions, extents, neighbors: Neighbors, 
     u = grid_coordinates(q, options.kernel_size, options.align_corners)
     cidx, w = interpolate(u, options.kernel_size, options.interpolation)
     if options.window == "poly6":
-        t = 1 - 4 * (d * d).sum(-1, keepdim=True) / (e * e)
+        R = 0.5 * e
+        t = 1 - squared_norm(d)[:, None] / (R * R)  # exactly 0 at |d| = R, as the compiled op
         a = torch.clamp(t, min=0) ** 3
     else:
         a = torch.ones_like(w[:, :1])
