@@ -33,7 +33,7 @@ def _choice(key: str, value: Any, allowed) -> None:
 
 
 def _positive(key: str, value: float, strict: bool = True) -> None:
-    if value < 0 or (strict and value == 0):
+    if not value >= 0 or (strict and value == 0):  # `not >=`: NaN fails too
         raise ConfigError(f"{key}={value!r} must be {'> 0' if strict else '>= 0'}")
 
 
@@ -269,9 +269,13 @@ class TrainConfig:
     num_workers: int = 0
     seed: int = 0
     device: str = "cpu"
+    # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
+    # changed (resume with the new values), never (move the old files aside and start afresh)
+    resume: str = "auto"
 
     def __post_init__(self) -> None:
         _choice("train.lr_schedule", self.lr_schedule, ("reference", "paper"))
+        _choice("train.resume", self.resume, ("auto", "changed", "never"))
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
                     "checkpoint_every", "validate_every", "shuffle_buffer"):
             _positive(f"train.{key}", getattr(self, key))
@@ -409,6 +413,17 @@ SCHEMAS = {
     "bench": BenchStageConfig,
     "demo": DemoStageConfig,
 }
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested config container as {"dotted.key": leaf value}."""
+    out: dict[str, Any] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = d
+    return out
 
 
 def register() -> None:

@@ -7,10 +7,11 @@ from pipeline import tracking
 from pipeline.groundtruth import stage as groundtruth
 from pipeline.scenes import stage as scenes
 from pipeline.store import stage as store_stage
+from pipeline.store.zarr_store import Store
 
 
 def run(cfg):
-    with tracking.stage_run(cfg, "data"):
+    with Store(cfg.dataset.store).writing(), tracking.stage_run(cfg, "data"):
         scenes.run(cfg)
         results = groundtruth.execute(cfg)
         store = store_stage.execute(cfg)

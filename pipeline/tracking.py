@@ -4,7 +4,10 @@ A stage run is an MLflow run; a run started while another is active (a pipeline 
 as `lfcc data` or `lfcc demo`) is nested under it. Runs log the resolved config (as
 params and as config.yaml), versions as tags, metrics in batches, and artifacts.
 Default store: sqlite:///<root>/mlflow.db with artifacts under <root>/mlruns;
-$MLFLOW_TRACKING_URI (or tracking.uri) wins.
+$MLFLOW_TRACKING_URI (or tracking.uri) wins. The first contact with a store is quick and
+checked: a server that does not answer in PROBE_TIMEOUT_S or a database that cannot be read
+stops the stage with a UserInputError saying how to fix it (or `tracking=off`), and a fresh
+sqlite database is created under a file lock, so stages starting at once do not race.
 """
 from __future__ import annotations
 
@@ -17,10 +20,15 @@ from typing import Any, Iterator
 
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline import locks
+from pipeline.config import flatten
+from pipeline.errors import UserInputError
 from pipeline.paths import Paths
 from pipeline.versions import versions
 
 log = logging.getLogger(__name__)
+PROBE_TIMEOUT_S = 5
+_reached: set[str] = set()  # tracking URIs this process has contacted
 
 
 def tracking_uri(tracking_cfg, paths: Paths) -> str:
@@ -29,16 +37,6 @@ def tracking_uri(tracking_cfg, paths: Paths) -> str:
     if os.environ.get("MLFLOW_TRACKING_URI"):
         return os.environ["MLFLOW_TRACKING_URI"]
     return f"sqlite:///{paths.root / 'mlflow.db'}"
-
-
-def _flatten(d: Any, prefix: str = "") -> dict[str, str]:
-    out: dict[str, str] = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    else:
-        out[prefix[:-1]] = str(d)[:6000]
-    return out
 
 
 class Run:
@@ -115,14 +113,67 @@ def _experiment_id(name: str, paths: Paths) -> str:
     return mlflow.create_experiment(name, artifact_location=paths.mlruns.as_uri())
 
 
+def _sqlite_file(uri: str) -> Path | None:
+    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
+@contextlib.contextmanager
+def _quick_requests() -> Iterator[None]:
+    """MLflow's HTTP requests with a short timeout and no retries (its defaults wait minutes), unless the
+    user set them."""
+    quick = {"MLFLOW_HTTP_REQUEST_TIMEOUT": str(PROBE_TIMEOUT_S), "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0"}
+    added = {k: v for k, v in quick.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+def _reason(err: Exception) -> str:
+    """What went wrong, in a few words (MLflow's HTTP errors carry urllib3's whole retry story)."""
+    text = str(err)
+    for marker, reason in (("Connection refused", "connection refused"), ("NameResolution", "unknown host"),
+                           ("timed out", f"no answer in {PROBE_TIMEOUT_S} s"),
+                           ("Timeout", f"no answer in {PROBE_TIMEOUT_S} s")):
+        if marker in text:
+            return reason
+    return f"{type(err).__name__}: {(text.strip().splitlines() or [''])[0][:200]}"
+
+
+def _first_contact(uri: str) -> None:
+    """Reach the tracking store once per process, quickly; a fresh sqlite database is made under a lock."""
+    from mlflow.tracking import MlflowClient
+
+    if uri in _reached:
+        return
+    db = _sqlite_file(uri)
+    creating = locks.exclusive(db.parent, "tracking database", wait=True, name=f".{db.name}.lock") if db \
+        else contextlib.nullcontext()
+    try:
+        with creating, _quick_requests():
+            MlflowClient(uri).search_experiments(max_results=1)
+    except Exception as err:  # noqa: BLE001 (MLflow, SQLAlchemy and requests each raise their own)
+        reason = _reason(err)
+        if db:
+            raise UserInputError(f"the tracking database {db} cannot be used ({reason}): move it away (the next "
+                                 f"run makes a new one) or run without tracking: tracking=off") from None
+        raise UserInputError(f"the tracking server {uri} cannot be reached ({reason}): start it, fix tracking.uri "
+                             f"(or $MLFLOW_TRACKING_URI), or run without tracking: tracking=off") from None
+    _reached.add(uri)
+
+
 def _connect(cfg: DictConfig) -> Paths:
     import mlflow
 
     paths = Paths.from_config(cfg.paths)
     logging.getLogger("alembic").setLevel(logging.WARNING)
     paths.root.mkdir(parents=True, exist_ok=True)
+    uri = tracking_uri(cfg.tracking, paths)
+    _first_contact(uri)
     user_uri = os.environ.get("MLFLOW_TRACKING_URI")
-    mlflow.set_tracking_uri(tracking_uri(cfg.tracking, paths))
+    mlflow.set_tracking_uri(uri)
     if user_uri is None:  # mlflow exports the URI to the environment; keep it from leaking into later runs
         os.environ.pop("MLFLOW_TRACKING_URI", None)
     return paths
@@ -148,7 +199,7 @@ def stage_run(cfg: DictConfig, stage: str, run_name: str | None = None, parent_r
     with mlflow.start_run(run_name=name, nested=nested, parent_run_id=parent_run_id) as active:
         run = Run(active.info.run_id, tcfg.metric_batch)
         resolved = OmegaConf.to_container(cfg, resolve=True)
-        run.log_params(_flatten(resolved))
+        run.log_params(flatten(resolved))
         run.log_text(OmegaConf.to_yaml(resolved), "config.yaml")
         run.set_tags({"lfcc.stage": stage, **(tags or {}), **{f"version.{k}": v for k, v in versions().items()}})
         try:

@@ -4,14 +4,16 @@ Loss of eqs. 16-17 over two steps (step 2 from step 1's prediction), Adam with t
 schedule, batches of scenes with different particle counts (a list), random rotation about
 y. Checkpoints (model, optimiser, scheduler, RNG, data position) are written atomically
 every train.checkpoint_every iterations and a rerun resumes from the last one with the same
-schedule; a non-finite loss stops training, keeping the last good checkpoint. Under
+schedule, if its config differs only in keys safe to change (train.resume says what else to do).
+A checkpoint is written only when its weights and their loss are finite, and a non-finite
+loss or weights stop training, keeping the last good checkpoint. One process at a time
+trains a run (a lock on its folder). Under
 torchrun every rank trains on its own share of the windows and gradients are averaged
 (gloo on CPU, nccl on GPU).
 """
 from __future__ import annotations
 
-from pipeline.errors import StageFailed
-
+import math
 import os
 import time
 from pathlib import Path
@@ -21,9 +23,11 @@ import torch.distributed as dist
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from pipeline import tracking
+from pipeline import locks, tracking
+from pipeline.config import flatten
+from pipeline.errors import StageFailed, UserInputError
 from pipeline.evaluate.metrics import mean_distance_mm
-from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint
+from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint, load_weights
 from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import step
 from pipeline.model.loss import position_loss
@@ -31,6 +35,9 @@ from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
 
 LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
+# config keys a resumed run may change without train.resume=changed: they do not change what is learned
+SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
+                  "train.num_workers", "train.resume", "tracking", "paths", "stage")
 
 
 def lr_factor(iteration: int, total: int, schedule: str) -> float:
@@ -91,6 +98,61 @@ def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batc
     os.replace(tmp, path)
 
 
+def changed_keys(old_yaml: str, cfg) -> list[str]:
+    """Keys whose value differs between a checkpoint's config and cfg, leaving out those safe to change."""
+    old = flatten(OmegaConf.to_container(OmegaConf.create(old_yaml or "{}")))
+    new = flatten(OmegaConf.to_container(cfg, resolve=True))
+    missing = object()
+    return sorted(k for k in old.keys() | new.keys() if old.get(k, missing) != new.get(k, missing)
+                  and not any(k == s or k.startswith(f"{s}.") for s in SAFE_TO_CHANGE))
+
+
+def set_aside(ckdir: Path) -> Path:
+    """train.resume=never: move a run's checkpoints into previous-<time>/ (kept, out of the way)."""
+    kept = ckdir / time.strftime("previous-%Y%m%d-%H%M%S")
+    kept.mkdir()
+    for name in ("last.pt", "model.pt"):
+        if (ckdir / name).exists():
+            os.replace(ckdir / name, kept / name)
+    return kept
+
+
+def resume(last: Path, cfg, model, opt, sched) -> dict:
+    """Load last.pt into model, optimiser and scheduler as train.resume says; the state resumed from, or {}."""
+    t = cfg.train
+    if not last.exists():
+        return {}
+    if t.resume == "never":
+        print(f"lfcc train: train.resume=never: the earlier checkpoints moved to {set_aside(last.parent)}")
+        return {}
+    state = load_checkpoint(last)
+    changed = changed_keys(state.get("config"), cfg)
+    if changed and t.resume != "changed":
+        raise UserInputError(f"{last} was trained with a different config (changed: {', '.join(changed)}): "
+                             f"resume it with the new values (train.resume=changed), start afresh (train.resume=never; "
+                             f"the old files are kept), or name a new run (tracking.run_name=...)")
+    load_weights(model, state["model"], last)
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["torch_rng"])
+    if changed:  # the new learning rate applies from here on, on the same schedule
+        sched.base_lrs = [t.lr] * len(opt.param_groups)
+        for g in opt.param_groups:
+            g["initial_lr"], g["eps"] = t.lr, t.adam_eps
+            g["lr"] = t.lr * lr_factor(state["iteration"], t.iterations, t.lr_schedule)
+        print(f"lfcc train: train.resume=changed: resuming with new {', '.join(changed)}")
+    return state
+
+
+def divergence(model, batch: list[dict], tcfg) -> str | None:
+    """Why the current weights must not become a checkpoint (non-finite, or a non-finite loss), or None."""
+    if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
+        return "the weights became non-finite"
+    with torch.no_grad():
+        loss = sum(sample_loss(model, s, tcfg, s["viscosity"] if model.shape.use_viscosity else None) for s in batch)
+    return None if bool(torch.isfinite(loss)) else "the updated weights give a non-finite loss"
+
+
 def _distributed() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
@@ -108,6 +170,10 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
         s = to_device(s, device)
         visc = s["viscosity"] if model.shape.use_viscosity else None
         p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc)
+        if not bool(torch.isfinite(p1).all()):  # no neighbour search on non-finite positions
+            errs[0].append(math.inf)
+            errs[1].append(math.inf)
+            continue
         p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc)
         errs[0].append(mean_distance_mm(p1, s["pos1"]))
         errs[1].append(mean_distance_mm(p2, s["pos2"]))
@@ -126,16 +192,10 @@ def train(cfg, run) -> Path:
                          shard=(rank, world))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
-    start, epoch, taken = 0, 0, 0
-    if last.exists():
-        state = load_checkpoint(last)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
-        start, epoch, taken = state["iteration"], state["epoch"], state["taken"]
-        if rank == 0:
-            print(f"lfcc train: resuming from {last} at iteration {start}")
+    state = resume(last, cfg, model, opt, sched)
+    start, epoch, taken = (state["iteration"], state["epoch"], state["taken"]) if state else (0, 0, 0)
+    if state and rank == 0:
+        print(f"lfcc train: resuming from {last} at iteration {start}")
     batches = Batches(data, t.batch_size, epoch, taken)
     try:
         valid = WindowDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
@@ -150,9 +210,8 @@ def train(cfg, run) -> Path:
                                 for s in batch) / len(batch)
         value = float(loss.detach())
         if not torch.isfinite(loss):
-            kept = last if last.exists() else "none written yet"
             run.log_metric("nonfinite_at", it)
-            raise StageFailed(f"non-finite loss ({value}) at iteration {it}; stopping. Last good checkpoint: {kept}")
+            raise StageFailed(f"non-finite loss ({value}) at iteration {it}; stopping. {_kept(last)}")
         loss.backward()
         if world > 1:
             for p in model.parameters():
@@ -166,9 +225,14 @@ def train(cfg, run) -> Path:
         run.log_metrics({"loss": value, "lr": sched.get_last_lr()[0], "it_per_s": rate}, step=it + 1)
         bar.set_postfix(loss=f"{value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
         bar.update(1)
-        if rank == 0 and valid is not None and (it + 1) % t.validate_every == 0:
+        validate = rank == 0 and valid is not None and (it + 1) % t.validate_every == 0
+        keep = rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations)
+        if (validate or keep) and (problem := divergence(model, batch, t)):
+            run.log_metric("nonfinite_at", it + 1)
+            raise StageFailed(f"{problem} after iteration {it + 1} (lower train.lr?); stopping. {_kept(last)}")
+        if validate:
             run.log_metrics(validation_errors(model, valid, device), step=it + 1)
-        if rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations):
+        if keep:
             save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id)
     bar.close()
     final = ckdir / "model.pt"
@@ -186,10 +250,14 @@ def train(cfg, run) -> Path:
     return final
 
 
+def _kept(last: Path) -> str:
+    return f"Last good checkpoint: {last if last.exists() else 'none written yet'}"
+
+
 def run(cfg) -> Path:
     rank = int(os.environ.get("RANK", "0"))
     if rank == 0:
-        with tracking.stage_run(cfg, "train") as r:
+        with locks.exclusive(model_dir(cfg), "training run"), tracking.stage_run(cfg, "train") as r:
             final = train(cfg, r)
     else:
         final = train(cfg, tracking.Run(None, 1))

@@ -14,3 +14,7 @@ shuffle_buffer: 512
 num_workers: 0
 seed: 0
 device: cpu
+# a rerun that finds last.pt: auto (resume; refuse if keys other than iterations, checkpoint_every,
+# validate_every, device, num_workers, tracking.*, paths.* changed), changed (resume with the new values),
+# never (move the old files to previous-<time>/ and start afresh)
+resume: auto

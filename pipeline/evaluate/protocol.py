@@ -44,7 +44,7 @@ class Scene:
 
 
 def load_scene(store: Store, scene_id: str, device) -> Scene:
-    g = store.open_scene(scene_id)
+    g = store.open_checked(scene_id)
     spec = g.attrs["spec"]
     return Scene(scene_id, g["positions"][...], g["velocities"][...],
                  torch.from_numpy(g["boundary_points"][...]).to(device),

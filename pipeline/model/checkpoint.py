@@ -28,7 +28,9 @@ def load_checkpoint(path: Path) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
-        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {err})") from None
+        first_line = (str(err).strip().splitlines() or [""])[0]  # torch's unpickler explains at length
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {first_line})") \
+            from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(f"{path}: not an lfcc checkpoint (format {found!r})")
@@ -39,6 +41,19 @@ def load_checkpoint(path: Path) -> dict:
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {sorted(missing)}")
     return state
+
+
+def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
+    """A checkpoint's weights into net; CheckpointError if they do not fit it or are not finite."""
+    try:
+        net.load_state_dict(weights)
+    except (RuntimeError, TypeError, AttributeError) as err:
+        first_line = (str(err).strip().splitlines() or [""])[0]
+        raise CheckpointError(f"{path}: weights do not fit the model config ({first_line})") from None
+    bad = [k for k, v in weights.items() if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite weights in {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} "
+                              f"(training diverged): retrain with a lower train.lr")
 
 
 @dataclass
@@ -57,10 +72,7 @@ def trained_model(path: Path) -> TrainedModel:
         raise CheckpointError(f"{path}: checkpoint lacks its training config")
     cfg = OmegaConf.create(state["config"])
     net = build_model(cfg.model)
-    try:
-        net.load_state_dict(state["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: weights do not fit the model config stored with them: {err}") from None
+    load_weights(net, state["model"], path)
     net.eval()
     return TrainedModel(net, cfg.tracking.run_name or "default", state.get("run_id"), int(state["iteration"]),
                         OmegaConf.to_container(cfg))

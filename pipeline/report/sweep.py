@@ -125,18 +125,19 @@ def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, job
     """The reference runs of the sweep's scenes as a store of their own, and each scene's job folder."""
     m = store.manifest()
     ref = Store(store.path.with_name(f"{m['dataset']}-v{m['dataset_version']}-reference.zarr"))
-    ref.create(f"{m['dataset']}-reference", m["dataset_version"])
     refs = {}
-    for spec in specs:
-        job = jobs / "reference" / spec.scene_id
-        result = simulate(job, spec, solver)
-        if result["status"] != "ok":
-            raise RuntimeError(f"the reference run of {spec.scene_id} failed: {result['error']} "
-                               f"(log: {result.get('log')}); loosen report.sweep.reference")
-        entry = ref.manifest()["scenes"].get(spec.scene_id, {})
-        if not (ref.is_complete(spec.scene_id) and entry.get("job_key") == result["job_key"]):
-            write_job(ref, spec, job, result, cfg.dataset.frames_per_chunk)
-        refs[spec.scene_id] = job
+    with ref.writing():
+        ref.create(f"{m['dataset']}-reference", m["dataset_version"])
+        for spec in specs:
+            job = jobs / "reference" / spec.scene_id
+            result = simulate(job, spec, solver)
+            if result["status"] != "ok":
+                raise RuntimeError(f"the reference run of {spec.scene_id} failed: {result['error']} "
+                                   f"(log: {result.get('log')}); loosen report.sweep.reference")
+            entry = ref.manifest()["scenes"].get(spec.scene_id, {})
+            if not (ref.is_complete(spec.scene_id) and entry.get("job_key") == result["job_key"]):
+                write_job(ref, spec, job, result, cfg.dataset.frames_per_chunk)
+            refs[spec.scene_id] = job
     return ref, refs
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from pipeline.scenes.spec import viscosity_coefficient
-from pipeline.store.zarr_store import Store
+from pipeline.store.zarr_store import Store, StoreError
 
 
 @dataclass
@@ -38,7 +38,8 @@ class WindowDataset(torch.utils.data.IterableDataset):
         manifest = Store(self.store_path).manifest()["scenes"]
         self.scene_ids = Store(self.store_path).scenes(split)
         if not self.scene_ids:
-            raise ValueError(f"{self.store_path} has no complete scenes in split {split!r}")
+            raise StoreError(f"{self.store_path} has no complete scenes in split {split!r}: build the store with "
+                             f"`lfcc data` (dataset.num_{split} > 0) or point dataset.store at one that has them")
         windows = [Window(sid, n) for sid in self.scene_ids
                    for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
         self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
@@ -55,7 +56,7 @@ class WindowDataset(torch.utils.data.IterableDataset):
 
     @functools.lru_cache(maxsize=8)
     def _scene(self, scene_id: str) -> dict:
-        g = self._store.open_scene(scene_id)
+        g = self._store.open_checked(scene_id)
         return {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
                 "viscosity": viscosity_coefficient(g.attrs["spec"])}
 

@@ -54,7 +54,7 @@ def shard(cfg, tr) -> Store:
 
 
 def execute(cfg) -> Store:
-    with tracking.stage_run(cfg, "shard") as tr:
+    with Store(cfg.dataset.store).writing(), tracking.stage_run(cfg, "shard") as tr:
         return shard(cfg, tr)
 
 
@@ -82,8 +82,8 @@ def import_(cfg) -> Store:
     src = Path(cfg.dataset.interchange)
     if not src.is_dir():
         raise UserInputError(f"{src} does not exist: set dataset.interchange=<folder with train.h5 ...>")
-    with tracking.stage_run(cfg, "import") as tr:
-        store = Store(cfg.dataset.store).create(cfg.dataset.name, cfg.dataset.version)
+    with Store(cfg.dataset.store).writing() as store, tracking.stage_run(cfg, "import") as tr:
+        store.create(cfg.dataset.name, cfg.dataset.version)
         count = interchange.import_h5(src, store, cfg.dataset.frames_per_chunk)
         tr.log_metrics({"scenes_imported": count})
     print(f"lfcc data import: {count} trajectories from {src} into {store.path}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.scenes import containers
-from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, checksum
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, checksum_problem, expected_shapes
 
 MAX_OUTSIDE = 0.01  # fraction of particles allowed outside the container (solver leakage)
 
@@ -20,20 +20,20 @@ def verify_scene(store: Store, scene_id: str, entry: dict) -> list[str]:
     data = {}
     for name in TRAJECTORIES + STATIC:
         try:
-            data[name] = group[name][...]
-        except Exception as err:  # noqa: BLE001 (a corrupted chunk fails to decode)
-            problems.append(f"{where}: array {name!r} cannot be read (corrupted chunk or missing file): {err}")
+            data[name] = store.read_array(group, scene_id, name)
+        except StoreError as err:
+            problems.append(str(err))
             continue
-        if checksum(data[name]) != attrs.get("checksums", {}).get(name):
-            problems.append(f"{where}: array {name!r} does not match its checksum: the data changed after writing")
+        mismatch = checksum_problem(scene_id, name, data[name], attrs)
+        if mismatch:
+            problems.append(mismatch)
         if not np.isfinite(data[name]).all():
             problems.append(f"{where}: array {name!r} has non-finite values")
     if problems:
         return problems
-    F, N = entry.get("frames"), entry.get("particles")
+    F = entry.get("frames")
     spec = attrs.get("spec", {})
-    expected = {"positions": (F, N, 3), "velocities": (F, N, 3), "density": (F, N)}
-    for name, shape in expected.items():
+    for name, shape in expected_shapes(entry).items():
         if data[name].shape != shape:
             problems.append(f"{where}: {name} has shape {data[name].shape}, the manifest says {shape}")
     if spec and F != int(round(spec["duration"] * spec["fps"])) + 1:

@@ -9,30 +9,39 @@ Layout (docs/store-format.md):
       boundary_points, boundary_normals [M, 3] float32
       attrs: spec, solver, solver_scene, effects, stats, versions, seed, solver_threads, checksums
     .staging/<scene_id>/           a scene being written; moved into scenes/ when complete
+    .lfcc.lock                     held by the one process writing the store (pipeline.locks)
 
 A scene becomes visible only by the final rename, so a killed writer leaves at most a
-stale staging folder, which the next run removes and redoes. Only this package imports zarr.
+stale staging folder, which the next run removes and redoes; a rewrite swaps the new
+version in with one atomic exchange, so a reader never finds the scene missing. Readers
+for training and eval open scenes through `open_checked`, which checks the arrays against
+the manifest and their checksums once. Only this package imports zarr.
 """
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
+import contextlib
+import ctypes
+import ctypes.util
 import hashlib
 import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import zarr
 
+from pipeline import locks
+from pipeline.errors import UserInputError
 from pipeline.paths import atomic_write_text
 
 FORMAT, VERSION = "lfcc.store", 1
 TRAJECTORIES = ("positions", "velocities", "density")
 STATIC = ("boundary_points", "boundary_normals")
 SHARD_CHUNKS = 4  # chunks of frames per shard
+READ_BY_MODELS = ("positions", "velocities", "boundary_points", "boundary_normals")  # what train and eval read
+REBUILD = "rebuild it with `lfcc data` (`lfcc data verify` lists every problem)"
 
 
 class StoreError(UserInputError):
@@ -43,9 +52,35 @@ def checksum(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
+def checksum_problem(scene_id: str, name: str, data: np.ndarray, attrs) -> str | None:
+    if checksum(data) != attrs.get("checksums", {}).get(name):
+        return f"scene {scene_id}: array {name!r} does not match its checksum: the data changed after writing"
+    return None
+
+
+def expected_shapes(entry: dict) -> dict[str, tuple]:
+    """The trajectory shapes a scene's manifest entry promises."""
+    F, N = entry.get("frames"), entry.get("particles")
+    return {"positions": (F, N, 3), "velocities": (F, N, 3), "density": (F, N)}
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2); False where the system or file system cannot."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    renameat2 = getattr(libc, "renameat2", None)
+    if renameat2 is None:
+        return False
+    at_cwd = -100
+    return renameat2(at_cwd, os.fsencode(a), at_cwd, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
 class Store:
     def __init__(self, path: Path | str):
         self.path = Path(path)
+        self._verified: set[str] = set()  # scenes open_checked has checked
 
     @property
     def manifest_path(self) -> Path:
@@ -54,6 +89,14 @@ class Store:
     @property
     def staging(self) -> Path:
         return self.path / ".staging"
+
+    @contextlib.contextmanager
+    def writing(self) -> Iterator["Store"]:
+        """Hold the store's lock: one writer at a time (InUseError naming the other one)."""
+        if self.path.exists() and not self.path.is_dir():
+            raise StoreError(f"{self.path} is a file, not a store folder: set dataset.store to a folder")
+        with locks.exclusive(self.path, "store"):
+            yield self
 
     def create(self, dataset: str, version: int) -> "Store":
         if not (self.path / "zarr.json").exists():
@@ -75,9 +118,14 @@ class Store:
     def manifest(self) -> dict:
         try:
             m = json.loads(self.manifest_path.read_text())
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             raise StoreError(f"{self.path} is not an lfcc store (no manifest.json): build it with `lfcc data`") \
                 from None
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise StoreError(f"{self.manifest_path} cannot be read as JSON ({type(err).__name__}: {err}); "
+                             f"{REBUILD}") from None
+        if not isinstance(m, dict) or not isinstance(m.get("scenes"), dict):
+            raise StoreError(f"{self.manifest_path}: not an lfcc store manifest")
         if m.get("format") != FORMAT:
             raise StoreError(f"{self.manifest_path}: not an lfcc store manifest")
         return m
@@ -122,10 +170,7 @@ class Store:
             group.create_array(name, data=data)
             sums[name] = checksum(data)
         group.attrs.update({**attrs, "checksums": sums})
-        final = self.scene_dir(scene_id)
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        self._swap_in(tmp, self.scene_dir(scene_id))
         try:
             self.staging.rmdir()
         except OSError:  # another scene is being staged
@@ -135,8 +180,54 @@ class Store:
                                    "boundary_particles": int(arrays["boundary_points"].shape[0]),
                                    **(manifest_extra or {})})
 
+    def _swap_in(self, new: Path, final: Path) -> None:
+        """Make `new` the scene at `final`; a rewrite exchanges the two, so `final` exists throughout."""
+        if not final.exists():
+            os.replace(new, final)
+        elif _exchange(new, final):
+            shutil.rmtree(new)  # now the old version
+        else:  # no atomic exchange here: the old version is moved aside just before the new one lands
+            old = new.with_name(f"{new.name}.old")
+            os.replace(final, old)
+            os.replace(new, final)
+            shutil.rmtree(old)
+
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
+
+    def read_array(self, group, scene_id: str, name: str) -> np.ndarray:
+        """A whole array of a scene; StoreError naming it if it cannot be read."""
+        try:
+            return group[name][...]
+        except Exception as err:  # noqa: BLE001 (a corrupted chunk or a missing file fails to decode)
+            raise StoreError(f"scene {scene_id}: array {name!r} cannot be read (corrupted chunk or missing file: "
+                             f"{type(err).__name__}: {err})") from None
+
+    def open_checked(self, scene_id: str):
+        """A complete scene for training or eval, its arrays checked once per Store against the manifest and
+        their checksums (StoreError naming the scene and array otherwise)."""
+        try:
+            group = self.open_scene(scene_id)
+            attrs = dict(group.attrs)
+        except Exception as err:  # noqa: BLE001 (unreadable metadata)
+            raise StoreError(f"scene {scene_id} of {self.path} cannot be opened ({type(err).__name__}: {err}); "
+                             f"{REBUILD}") from None
+        if scene_id in self._verified:
+            return group
+        shapes = expected_shapes(self.manifest()["scenes"].get(scene_id, {}))
+        for name in READ_BY_MODELS:
+            try:
+                data = self.read_array(group, scene_id, name)
+            except StoreError as err:
+                raise StoreError(f"{err}; {REBUILD}") from None
+            if name in shapes and data.shape != shapes[name]:
+                raise StoreError(f"scene {scene_id}: {name} has shape {data.shape}, the manifest says "
+                                 f"{shapes[name]}; {REBUILD}")
+            problem = checksum_problem(scene_id, name, data, attrs)
+            if problem:
+                raise StoreError(f"{problem}; {REBUILD}")
+        self._verified.add(scene_id)
+        return group
 
     def read(self, scene_id: str, name: str, frames: slice | None = None) -> np.ndarray:
         arr = self.open_scene(scene_id)[name]
