@@ -77,14 +77,21 @@ def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path):
         assert torch.equal(sa["model"][k], sb["model"][k]), k
 
 
-def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path):
+def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path):
+    """lr=1e30: weights of ~1e30 are finite, but their loss is not: they never become a checkpoint."""
     root, store = tiny_data
-    r = run_lfcc(*train_args(store, "train.iterations=5", "train.checkpoint_every=1", "train.lr=1e30",
-                             "tracking=off"), root=tmp_path)
-    assert r.returncode == 1 and "non-finite loss" in r.stderr
-    state = load_checkpoint(checkpoint(tmp_path))
-    assert all(torch.isfinite(v).all() for v in state["model"].values())
-    assert 1 <= state["iteration"] < 5
+    diverge = ["train.iterations=5", "train.checkpoint_every=1", "train.lr=1e30", "tracking=off"]
+    r = run_lfcc(*train_args(store, *diverge), root=tmp_path / "fresh")
+    assert r.returncode == 1 and "non-finite" in r.stderr and "none written yet" in r.stderr
+    assert not checkpoint(tmp_path / "fresh").exists() and not checkpoint(tmp_path / "fresh").with_name("model.pt").exists()
+
+    ok = run_lfcc(*train_args(store, "train.iterations=2", "train.checkpoint_every=1", "tracking=off"), root=tmp_path)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    good = load_checkpoint(checkpoint(tmp_path))
+    r = run_lfcc(*train_args(store, *diverge, "train.validate_every=1", "train.resume=changed"), root=tmp_path)
+    assert r.returncode == 1 and "non-finite" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    kept = load_checkpoint(checkpoint(tmp_path))
+    assert kept["iteration"] == 2 and all(torch.equal(kept["model"][k], v) for k, v in good["model"].items())
 
 
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
