@@ -27,7 +27,7 @@ from pipeline import locks, tracking
 from pipeline.config import flatten
 from pipeline.errors import StageFailed, UserInputError
 from pipeline.evaluate.metrics import mean_distance_mm
-from pipeline.model.checkpoint import FORMAT, VERSION, load_checkpoint, load_weights
+from pipeline.model.checkpoint import FORMAT, VERSION, CheckpointError, load_checkpoint, load_weights
 from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import step
 from pipeline.model.loss import position_loss
@@ -125,16 +125,27 @@ def resume(last: Path, cfg, model, opt, sched) -> dict:
     if t.resume == "never":
         print(f"lfcc train: train.resume=never: the earlier checkpoints moved to {set_aside(last.parent)}")
         return {}
-    state = load_checkpoint(last)
-    changed = changed_keys(state.get("config"), cfg)
+    afresh = "start afresh with train.resume=never (the old files are kept)"
+    try:
+        state = load_checkpoint(last)
+    except CheckpointError as err:
+        raise CheckpointError(f"{err}; {afresh}") from None
+    if not isinstance(state.get("config"), str):
+        raise CheckpointError(f"{last}: checkpoint lacks its training config; {afresh}")
+    changed = changed_keys(state["config"], cfg)
     if changed and t.resume != "changed":
-        raise UserInputError(f"{last} was trained with a different config (changed: {', '.join(changed)}): "
-                             f"resume it with the new values (train.resume=changed), start afresh (train.resume=never; "
-                             f"the old files are kept), or name a new run (tracking.run_name=...)")
+        named = ", ".join(changed[:8]) + (f" and {len(changed) - 8} more" if len(changed) > 8 else "")
+        raise UserInputError(f"{last} was trained with a different config (changed: {named}): resume it with "
+                             f"the new values (train.resume=changed), {afresh}, or name a new run "
+                             f"(tracking.run_name=...)")
     load_weights(model, state["model"], last)
-    opt.load_state_dict(state["optimizer"])
-    sched.load_state_dict(state["scheduler"])
-    torch.set_rng_state(state["torch_rng"])
+    try:
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{last}: its optimiser, scheduler or RNG state does not fit ({type(err).__name__}: "
+                              f"{err}); {afresh}") from None
     if changed:  # the new learning rate applies from here on, on the same schedule
         sched.base_lrs = [t.lr] * len(opt.param_groups)
         for g in opt.param_groups:

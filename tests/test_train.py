@@ -83,7 +83,8 @@ def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path
     diverge = ["train.iterations=5", "train.checkpoint_every=1", "train.lr=1e30", "tracking=off"]
     r = run_lfcc(*train_args(store, *diverge), root=tmp_path / "fresh")
     assert r.returncode == 1 and "non-finite" in r.stderr and "none written yet" in r.stderr
-    assert not checkpoint(tmp_path / "fresh").exists() and not checkpoint(tmp_path / "fresh").with_name("model.pt").exists()
+    assert not checkpoint(tmp_path / "fresh").exists()
+    assert not checkpoint(tmp_path / "fresh").with_name("model.pt").exists()
 
     ok = run_lfcc(*train_args(store, "train.iterations=2", "train.checkpoint_every=1", "tracking=off"), root=tmp_path)
     assert ok.returncode == 0, ok.stderr[-2000:]

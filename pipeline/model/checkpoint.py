@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pipeline.errors import UserInputError
 
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,14 +24,19 @@ class CheckpointError(UserInputError):
     pass
 
 
+def _brief(err: Exception) -> str:
+    return f"{type(err).__name__}: {' '.join(str(err).split())[:200]}"
+
+
 def load_checkpoint(path: Path) -> dict:
     """A checkpoint written by `lfcc train`; weights_only=True, so nothing is unpickled."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # torch's explanation runs to a page
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint (not a torch file, or it holds more than "
+                              f"tensors and plain values; nothing in it was run)") from None
     except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
-        first_line = (str(err).strip().splitlines() or [""])[0]  # torch's unpickler explains at length
-        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {first_line})") \
-            from None
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({_brief(err)})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(f"{path}: not an lfcc checkpoint (format {found!r})")
@@ -48,9 +54,9 @@ def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
     try:
         net.load_state_dict(weights)
     except (RuntimeError, TypeError, AttributeError) as err:
-        first_line = (str(err).strip().splitlines() or [""])[0]
-        raise CheckpointError(f"{path}: weights do not fit the model config ({first_line})") from None
-    bad = [k for k, v in weights.items() if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        raise CheckpointError(f"{path}: weights do not fit the model config ({_brief(err)})") from None
+    bad = [k for k, v in weights.items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
         raise CheckpointError(f"{path}: non-finite weights in {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} "
                               f"(training diverged): retrain with a lower train.lr")
