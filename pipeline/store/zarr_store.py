@@ -124,10 +124,8 @@ class Store:
         except (OSError, UnicodeDecodeError, ValueError) as err:
             raise StoreError(f"{self.manifest_path} cannot be read as JSON ({type(err).__name__}: {err}); "
                              f"{REBUILD}") from None
-        if not isinstance(m, dict) or not isinstance(m.get("scenes"), dict):
-            raise StoreError(f"{self.manifest_path}: not an lfcc store manifest")
-        if m.get("format") != FORMAT:
-            raise StoreError(f"{self.manifest_path}: not an lfcc store manifest")
+        if not isinstance(m, dict) or m.get("format") != FORMAT or not isinstance(m.get("scenes"), dict):
+            raise StoreError(f"{self.manifest_path}: not an lfcc store manifest; {REBUILD}")
         return m
 
     def _write_manifest(self, m: dict) -> None:
