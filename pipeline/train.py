@@ -117,13 +117,12 @@ def set_aside(ckdir: Path) -> Path:
     return kept
 
 
-def resume(last: Path, cfg, model, opt, sched) -> dict:
+def resume(last: Path, cfg, model, opt, sched, rank: int = 0) -> dict:
     """Load last.pt into model, optimiser and scheduler as train.resume says; the state resumed from, or {}."""
     t = cfg.train
-    if not last.exists():
-        return {}
-    if t.resume == "never":
-        print(f"lfcc train: train.resume=never: the earlier checkpoints moved to {set_aside(last.parent)}")
+    if t.resume == "never" or not last.exists():
+        if t.resume == "never" and rank == 0 and last.exists():  # rank 0 alone moves files
+            print(f"lfcc train: train.resume=never: the earlier checkpoints moved to {set_aside(last.parent)}")
         return {}
     afresh = "start afresh with train.resume=never (the old files are kept)"
     try:
@@ -151,7 +150,8 @@ def resume(last: Path, cfg, model, opt, sched) -> dict:
         for g in opt.param_groups:
             g["initial_lr"], g["eps"] = t.lr, t.adam_eps
             g["lr"] = t.lr * lr_factor(state["iteration"], t.iterations, t.lr_schedule)
-        print(f"lfcc train: train.resume=changed: resuming with new {', '.join(changed)}")
+        if rank == 0:
+            print(f"lfcc train: train.resume=changed: resuming with new {', '.join(changed)}")
     return state
 
 
@@ -203,7 +203,7 @@ def train(cfg, run) -> Path:
                          shard=(rank, world))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
-    state = resume(last, cfg, model, opt, sched)
+    state = resume(last, cfg, model, opt, sched, rank)
     start, epoch, taken = (state["iteration"], state["epoch"], state["taken"]) if state else (0, 0, 0)
     if state and rank == 0:
         print(f"lfcc train: resuming from {last} at iteration {start}")
