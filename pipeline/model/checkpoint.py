@@ -8,6 +8,7 @@ published weights (DeepLagrangianFluids), built as the paper's network.
 """
 from __future__ import annotations
 
+import pickle
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -25,12 +26,19 @@ class CheckpointError(UserInputError):
     pass
 
 
+def _brief(err: Exception) -> str:
+    return f"{type(err).__name__}: {' '.join(str(err).split())[:200]}"
+
+
 def load_checkpoint(path: Path) -> dict:
     """A checkpoint written by `lfcc train`; weights_only=True, so nothing is unpickled."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # torch's explanation runs to a page
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint (not a torch file, or it holds more than "
+                              f"tensors and plain values; nothing in it was run)") from None
     except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
-        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({type(err).__name__}: {err})") from None
+        raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({_brief(err)})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointError(f"{path}: not an lfcc checkpoint (format {found!r})")
@@ -46,6 +54,19 @@ def load_checkpoint(path: Path) -> dict:
 DLF_PREFIX, RUNS_PREFIX = "dlf:", "runs:/"
 PUBLISHED_LABEL, PUBLISHED_TITLE = "published-reference-weights", "published reference weights"
 PUBLISHED_ITERATIONS = 50000  # the reference's recipe (NOTES §4), on a GPU
+
+
+def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
+    """A checkpoint's weights into net; CheckpointError if they do not fit it or are not finite."""
+    try:
+        net.load_state_dict(weights)
+    except (RuntimeError, TypeError, AttributeError) as err:
+        raise CheckpointError(f"{path}: weights do not fit the model config ({_brief(err)})") from None
+    bad = [k for k, v in weights.items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite weights in {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} "
+                              f"(training diverged): retrain with a lower train.lr")
 
 
 @dataclass
@@ -68,10 +89,7 @@ def trained_model(path: Path) -> TrainedModel:
         raise CheckpointError(f"{path}: checkpoint lacks its training config")
     cfg = OmegaConf.create(state["config"])
     net = build_model(cfg.model)
-    try:
-        net.load_state_dict(state["model"])
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: weights do not fit the model config stored with them: {err}") from None
+    load_weights(net, state["model"], path)
     net.eval()
     return TrainedModel(net, cfg.tracking.run_name or "default", state.get("run_id"), int(state["iteration"]),
                         OmegaConf.to_container(cfg))
