@@ -96,7 +96,8 @@ def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
     from omegaconf.errors import OmegaConfBaseException
 
     from pipeline import config
-    from pipeline.paths import CONF_DIR
+    from pipeline.errors import UserInputError
+    from pipeline.paths import CONF_DIR, ensure_root
 
     plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
     try:
@@ -112,6 +113,11 @@ def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
         print(f"lfcc {name}: config error: {msg}\n(see `lfcc {name} --cfg job` for the composed config, "
               f"`lfcc {name} --help` for the groups)", file=sys.stderr)
         raise SystemExit(EXIT_CONFIG) from None
+    try:  # before Hydra makes its run folder under the root
+        ensure_root(cfg.paths.root)
+    except UserInputError as err:
+        print(f"lfcc {name}: {err}", file=sys.stderr)
+        raise SystemExit(err.exit_code) from None
 
 
 def _run_task(name: str, stage: Stage, cfg):

@@ -7,6 +7,7 @@ is allowed. Both happen before any work, with exit code 2 (see cli.py).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -14,6 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline.errors import ConfigError
+from pipeline.paths import safe_name
 
 CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
               "ramp_step", "cylinder")
@@ -33,14 +35,15 @@ def _choice(key: str, value: Any, allowed) -> None:
 
 
 def _positive(key: str, value: float, strict: bool = True) -> None:
-    if value < 0 or (strict and value == 0):
-        raise ConfigError(f"{key}={value!r} must be {'> 0' if strict else '>= 0'}")
+    if not math.isfinite(value) or value < 0 or (strict and value == 0):  # NaN passes no comparison
+        raise ConfigError(f"{key}={value!r} must be a finite number {'> 0' if strict else '>= 0'}")
 
 
 def _range(key: str, pair: list, low: float | None = None) -> None:
-    if len(pair) != 2 or pair[0] > pair[1] or (low is not None and pair[0] < low):
+    if (len(pair) != 2 or not all(map(math.isfinite, pair)) or pair[0] > pair[1]
+            or (low is not None and pair[0] < low)):
         bound = f" with low >= {low}" if low is not None else ""
-        raise ConfigError(f"{key}={list(pair)!r} must be [low, high] with low <= high{bound}")
+        raise ConfigError(f"{key}={list(pair)!r} must be [low, high] of finite numbers with low <= high{bound}")
 
 
 @dataclass
@@ -67,6 +70,8 @@ class TrackingConfig:
 
     def __post_init__(self) -> None:
         _positive("tracking.metric_batch", self.metric_batch)
+        if self.run_name is not None:  # names the checkpoint and eval folders
+            safe_name("tracking.run_name", self.run_name, ConfigError)
 
 
 @dataclass
@@ -173,6 +178,11 @@ class SolverConfig:
     rest_volume: float = 1.0
     threads: int = 1  # bit-reproducible only with 1
     timeout_s: float = 1800.0
+    # a scene fails ground truth (never becomes training data) when a frame has more than this
+    # fraction of its particles over 2 radii outside the container (as `lfcc data verify` counts) ...
+    max_outside_fraction: float = 0.01
+    # ... or kinetic + potential energy this fraction above frame 0's (no scene has a source of energy)
+    max_energy_gain: float = 1.0
 
     def __post_init__(self) -> None:
         _choice("solver.time_step", self.time_step, ("cfl", "fixed"))
@@ -184,6 +194,10 @@ class SolverConfig:
         _positive("solver.max_iterations", self.max_iterations)
         _positive("solver.max_iterations_v", self.max_iterations_v)
         _positive("solver.threads", self.threads)
+        _positive("solver.max_energy_gain", self.max_energy_gain, strict=False)
+        _positive("solver.max_outside_fraction", self.max_outside_fraction, strict=False)
+        if self.max_outside_fraction > 1:
+            raise ConfigError(f"solver.max_outside_fraction={self.max_outside_fraction} must be a fraction in [0, 1]")
         if len(self.map_resolution) != 3 or min(self.map_resolution) < 4:
             raise ConfigError(f"solver.map_resolution={self.map_resolution} must be three ints >= 4")
 
@@ -209,12 +223,17 @@ class DatasetConfig:
     parts: int = 1
 
     def __post_init__(self) -> None:
+        safe_name("dataset.name", self.name, ConfigError)  # names folders under the root
         for key in ("num_train", "num_valid", "num_test"):
             _positive(f"dataset.{key}", getattr(self, key), strict=False)
         if self.num_train + self.num_valid + self.num_test + len(self.viscosity_sweep) == 0:
             raise ConfigError("dataset has no scenes: set num_train, num_valid or num_test > 0")
         _positive("dataset.duration", self.duration)
         _positive("dataset.fps", self.fps)
+        if round(self.duration * self.fps) < 2:  # training windows and eval's n+2 need frames n, n+1, n+2
+            raise ConfigError(f"dataset.duration={self.duration} at dataset.fps={self.fps} gives "
+                              f"{round(self.duration * self.fps) + 1} frames a scene, fewer than the 3 a training "
+                              f"window needs: set dataset.duration >= {2 / self.fps:g}")
         _positive("dataset.frames_per_chunk", self.frames_per_chunk)
         _positive("dataset.workers", self.workers)
         _positive("dataset.parts", self.parts)
@@ -292,6 +311,8 @@ class EvalConfig:
         _choice("eval.split", self.split, ("train", "valid", "test"))
         _positive("eval.init_stride", self.init_stride)
         _positive("eval.timing_repeats", self.timing_repeats)
+        if not self.horizons or min(self.horizons) < 1:
+            raise ConfigError(f"eval.horizons={list(self.horizons)} must list rollout frames >= 1")
 
 
 @dataclass
@@ -360,6 +381,9 @@ class SweepConfig:
     def __post_init__(self) -> None:
         _positive("report.sweep.max_scenes", self.max_scenes)
         _positive("report.sweep.repeats", self.repeats)
+        safe_name("report.sweep.name", self.name, ConfigError)  # it and each label name folders
+        for label in [*self.learned, *self.solver]:
+            safe_name("report.sweep label", label, ConfigError)
         for label, changes in {"reference": self.reference, **self.solver}.items():
             unknown = set(changes) - set(SolverConfig.__dataclass_fields__)
             if unknown:

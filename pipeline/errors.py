@@ -23,6 +23,10 @@ class ConfigError(UserInputError):
     """A config value out of its allowed range; the message names the key."""
 
 
+class SpecError(UserInputError):
+    """A scene spec (or a shape it names) that must not reach the solver; the message says what is wrong."""
+
+
 class InUseError(LfccError):
     """Another lfcc process holds what this one needs (a store, a training run): exit 4."""
 

@@ -2,11 +2,38 @@
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipeline.errors import UserInputError
+
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+# what a name from data or config may be when it becomes one path component (a scene id, a run name, ...)
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
+def safe_name(kind: str, value, error: type[UserInputError] = UserInputError) -> str:
+    """`value` if it is safe as one folder or file name, else `error` naming `kind` and the allowed pattern.
+
+    Names in specs, stores, checkpoints and configs become paths; a `..` or `/` in one would
+    write or delete outside the output root.
+    """
+    if not (isinstance(value, str) and SAFE_NAME.fullmatch(value) and ".." not in value):
+        raise error(f"{kind} {value!r} is not a safe name: use 1-128 letters, digits, '.', '_' or '-', "
+                    f"starting with a letter or digit, without '..' (pattern {SAFE_NAME.pattern})")
+    return value
+
+
+def rmtree_inside(path: Path, root: Path) -> None:
+    """shutil.rmtree(path), refused unless `path` lies strictly inside `root` (after resolving links)."""
+    target, base = Path(path).resolve(), Path(root).resolve()
+    if target == base or not target.is_relative_to(base):
+        raise UserInputError(f"refusing to delete {path}: it is not inside {root}")
+    if target.exists():
+        shutil.rmtree(target)
 
 
 @dataclass(frozen=True)
@@ -26,11 +53,35 @@ class Paths:
         return cls(**{k: Path(getattr(paths_cfg, k)).expanduser().absolute() for k in cls.__dataclass_fields__})
 
 
+def ensure_root(root: Path) -> None:
+    """Create the output root (if needed) and check it takes files: one clear error, before any work."""
+    root = Path(root).expanduser()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=root).close()
+    except OSError as err:
+        what = ("is not a folder (it or a folder above it is a file)"
+                if isinstance(err, (FileExistsError, NotADirectoryError))
+                else f"cannot be created or written ({err.strerror or err})")
+        raise UserInputError(f"output root {root} {what}: set paths.root (or LFCC_ROOT) to a writable folder") \
+            from None
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # the only way to read it; set straight back
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write through a temporary file in the same folder and rename: readers never see half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the mode any other new file gets
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()

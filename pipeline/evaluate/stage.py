@@ -20,7 +20,7 @@ from pipeline.bench.timing import machine
 from pipeline.evaluate import protocol
 from pipeline.model.checkpoint import TrainedModel, trained_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import Paths, atomic_write_text, model_dir
+from pipeline.paths import Paths, atomic_write_text, model_dir, safe_name
 from pipeline.store.zarr_store import Store
 
 BASELINES = ("baseline", "baseline_end")
@@ -42,7 +42,8 @@ def resolve_checkpoint(cfg) -> Path:
                                  f"eval.checkpoint=runs:/RUN_ID")
         return path
     if str(ref).startswith("runs:/"):
-        run_id = str(ref)[len("runs:/"):].strip("/").split("/")[0]
+        run_id = safe_name("eval.checkpoint run id", str(ref)[len("runs:/"):].strip("/").split("/")[0],
+                           EvalInputError)
         dst = Paths.from_config(cfg.paths).eval / "downloads" / run_id
         try:
             return tracking.download_artifact(cfg, run_id, "checkpoints/last.pt", dst)

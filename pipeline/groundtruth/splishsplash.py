@@ -29,6 +29,7 @@ EFFECT_GETTERS = {"viscosity": "getViscosityMethod", "surface_tension": "getSurf
                   "vorticity": "getVorticityMethod", "drag": "getDragMethod"}
 FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
+GRAVITY = 9.81  # m/s^2, along -y
 
 
 def import_solver():
@@ -99,7 +100,7 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
             "cflMethod": 0 if fixed else 1, "cflFactor": solver_cfg.cfl_factor,
             "cflMaxTimeStepSize": solver_cfg.dt if fixed else solver_cfg.cfl_max_dt,
             "timeStepSize": solver_cfg.dt, "stopAt": stop_time(spec),
-            "gravitation": [0, -9.81, 0], "enableVTKExport": False, "enablePartioExport": False,
+            "gravitation": [0, -GRAVITY, 0], "enableVTKExport": False, "enablePartioExport": False,
             "enableRigidBodyExport": False, "enableStateExport": False,
         },
         "Simulation": {"maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from pipeline import tracking
 from pipeline.groundtruth.splishsplash import solver_threads_env
-from pipeline.paths import Paths, atomic_write_text
+from pipeline.paths import Paths, atomic_write_text, safe_name
 from pipeline.scenes.spec import SceneSpec
 from pipeline.scenes.stage import load_index
 
@@ -30,7 +30,7 @@ STATS = ("particles", "solver_s", "wall_s_per_sim_s", "max_mean_compression", "f
 
 
 def job_dir(cfg, scene_id: str) -> Path:
-    return Paths.from_config(cfg.paths).groundtruth / cfg.dataset.name / scene_id
+    return Paths.from_config(cfg.paths).groundtruth / cfg.dataset.name / safe_name("scene id", scene_id)
 
 
 def job_key(spec: SceneSpec, solver: dict) -> str:

@@ -3,7 +3,9 @@
 JOB_DIR holds spec.json and solver.json; the worker writes the solver's scene file,
 the container mesh, the frames (positions, velocities, density, sorted by particle
 id), the network's boundary particles, and result.json last (the completion mark).
-A crash, a non-finite value or a wrong solver set-up ends it with a non-zero status.
+A crash, a non-finite value, a wrong solver set-up or a blow-up (particles leaving the
+container, energy rising: `solver.max_outside_fraction`, `solver.max_energy_gain`) ends it
+with a non-zero status, so the scene is recorded failed and never becomes training data.
 """
 from __future__ import annotations
 
@@ -28,6 +30,31 @@ class _Solver:
 
     def __init__(self, d: dict):
         self.__dict__.update(d)
+
+
+class BlowUp(Exception):
+    """The solver's frames are not physical: the scene must not become training data."""
+
+
+def energy_per_mass(pos: np.ndarray, vel: np.ndarray, floor: float) -> float:
+    """Mean kinetic + potential energy per unit mass (J/kg), heights from the container's lowest point."""
+    return float(0.5 * (vel.astype(np.float64) ** 2).sum(1).mean() + sph.GRAVITY * (pos[:, 1] - floor).mean())
+
+
+def check_frame(k: int, t: float, state: dict, container, radius: float, solver, initial_energy: float) -> float:
+    """Raise BlowUp if frame k leaks particles or has gained energy; returns its energy gain over frame 0."""
+    for key in ("position", "velocity", "density"):
+        if not np.isfinite(state[key]).all():
+            raise FloatingPointError(f"non-finite {key} at frame {k} (t = {t:.3f} s)")
+    outside = containers.fraction_outside(container, state["position"], 2 * radius)
+    if outside > solver.max_outside_fraction:
+        raise BlowUp(f"{100 * outside:.1f} % of the particles left the container at frame {k} (t = {t:.3f} s; "
+                     f"allowed: solver.max_outside_fraction={solver.max_outside_fraction})")
+    gain = energy_per_mass(state["position"], state["velocity"], container.bounds()[0][1]) / initial_energy - 1
+    if gain > solver.max_energy_gain:
+        raise BlowUp(f"kinetic + potential energy rose {100 * gain:.0f} % above its initial value at frame {k} "
+                     f"(t = {t:.3f} s; allowed: solver.max_energy_gain={solver.max_energy_gain}): the solver blew up")
+    return gain
 
 
 def save_array(path: Path, a: np.ndarray) -> None:
@@ -60,13 +87,13 @@ def simulate(job: Path) -> dict:
     setup = sim.check_setup(sph.expected_setup(spec, solver))
     sim.set_state(pos0, vel0)
     start = time.perf_counter()
-    stamps = np.zeros(frames)
+    stamps, gains = np.zeros(frames), np.zeros(frames)
+    initial_energy = energy_per_mass(pos0, vel0, container.bounds()[0][1])
 
     def on_frame(k: int, state: dict) -> None:
         stamps[k] = time.perf_counter()
+        gains[k] = check_frame(k, times[k], state, container, spec.particle_radius, solver, initial_energy)
         for key, name in (("position", "positions"), ("velocity", "velocities"), ("density", "density")):
-            if not np.isfinite(state[key]).all():
-                raise FloatingPointError(f"non-finite {key} at frame {k} (t = {times[k]:.3f} s)")
             out[name][k] = state[key]
         print(f"LFCC_PROGRESS {k + 1} {frames}", flush=True)
 
@@ -87,6 +114,7 @@ def simulate(job: Path) -> dict:
             "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
             "fraction_outside": containers.fraction_outside(container, out["positions"], spec.particle_radius),
+            "max_energy_gain": float(gains.max()),
             "solver_methods": active, "solver_setup": setup,
             "threads": int(solver.threads)}
 

@@ -15,6 +15,7 @@ import torch
 from omegaconf import OmegaConf
 
 from pipeline.model.factory import build_model
+from pipeline.paths import safe_name
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
 
@@ -62,5 +63,6 @@ def trained_model(path: Path) -> TrainedModel:
     except RuntimeError as err:
         raise CheckpointError(f"{path}: weights do not fit the model config stored with them: {err}") from None
     net.eval()
-    return TrainedModel(net, cfg.tracking.run_name or "default", state.get("run_id"), int(state["iteration"]),
+    label = safe_name(f"{path}: stored tracking.run_name", cfg.tracking.run_name or "default", CheckpointError)
+    return TrainedModel(net, label, state.get("run_id"), int(state["iteration"]),
                         OmegaConf.to_container(cfg))

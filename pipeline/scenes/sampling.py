@@ -55,6 +55,8 @@ def _draw_and_place(scene_cfg, choices, container, occupied, budget: int, rng):
         shape = str(rng.choice(choices))
         scale = float(rng.uniform(*scene_cfg.scale))
         rotation = shapes.random_rotation(rng)
+        if shapes.estimated_count(shape, scale, 2 * r) > shapes.ESTIMATE_SLACK * budget:
+            continue
         local = shapes.sample_body(shape, scale, rotation, 2 * r)
         if len(local) == 0 or len(local) > budget:
             continue

@@ -5,11 +5,19 @@ cube (edge 1), sphere (radius 0.5), torus (radii 0.4 / 0.2), cone and cylinder
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.errors import SpecError
+
 SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
+# a lattice holds its volume over a cell, give or take a surface layer: over this many times the
+# limit, a body is refused before its lattice is allocated (at scale 30 that lattice is gigabytes)
+ESTIMATE_SLACK = 1.5
+UNIT_VOLUME = {"cube": 1.0, "sphere": math.pi / 6, "torus": 2 * math.pi ** 2 * 0.4 * 0.2 ** 2,
+               "cone": math.pi * 0.25 / 3, "cylinder": math.pi * 0.25}
 
 
 def _inside_unit(shape: str, p: np.ndarray) -> np.ndarray:
@@ -28,20 +36,51 @@ def _inside_unit(shape: str, p: np.ndarray) -> np.ndarray:
 
 
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles (polygons fanned) of a closed, consistently oriented OBJ mesh, else SpecError."""
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise SpecError(f"OBJ file {path}: cannot be read ({err.strerror if isinstance(err, OSError) else err})") \
+            from None
     verts, faces = [], []
-    for line in Path(path).read_text().splitlines():
+    for number, line in enumerate(text.splitlines(), 1):
         parts = line.split()
-        if not parts:
-            continue
-        if parts[0] == "v":
-            verts.append([float(v) for v in parts[1:4]])
-        elif parts[0] == "f":
-            idx = [int(v.split("/")[0]) for v in parts[1:]]
-            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
-            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+        try:
+            if parts and parts[0] == "v":
+                verts.append([float(v) for v in parts[1:4]])
+                if len(verts[-1]) != 3 or not all(map(math.isfinite, verts[-1])):
+                    raise ValueError("a vertex needs 3 finite coordinates")
+            elif parts and parts[0] == "f":
+                idx = [int(v.split("/")[0]) for v in parts[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                if len(idx) < 3 or not all(0 <= i < len(verts) for i in idx):
+                    raise ValueError("a face needs 3 or more vertices defined before it")
+                faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+        except ValueError as err:
+            raise SpecError(f"OBJ file {path}, line {number}: {err}") from None
     if not verts or not faces:
-        raise ValueError(f"{path}: no vertices or faces: not a usable OBJ mesh")
-    return np.asarray(verts), np.asarray(faces, dtype=np.int64)
+        raise SpecError(f"OBJ file {path}: no vertices or faces: not a usable OBJ mesh")
+    faces = np.asarray(faces, dtype=np.int64)
+    _check_closed(path, faces)
+    return np.asarray(verts), faces
+
+
+def _check_closed(path: Path, faces: np.ndarray) -> None:
+    """Every edge in exactly two faces, once in each direction: else "inside" is not defined."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    undirected, per_edge = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    problems = []
+    if (per_edge == 1).any():
+        problems.append(f"not closed: {int((per_edge == 1).sum())} edges belong to one face only (a missing face?)")
+    if (per_edge > 2).any():
+        problems.append(f"{int((per_edge > 2).sum())} edges are shared by more than two faces")
+    _, same_direction = np.unique(directed, axis=0, return_counts=True)
+    if (same_direction > 1).any():
+        problems.append(f"not consistently oriented: {int((same_direction > 1).sum())} edges run the same way in "
+                        f"two faces (flip those faces)")
+    if problems:
+        raise SpecError(f"OBJ file {path}: {'; '.join(problems)}: a fluid body must be a closed, consistently "
+                        f"oriented mesh")
 
 
 def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -70,6 +109,17 @@ def unit_extent(shape: str) -> float:
         return 0.6 if shape == "torus" else 0.5
     verts, _ = read_obj(Path(shape))
     return float(np.abs(verts - verts.mean(0)).max())
+
+
+def estimated_count(shape: str, scale: float, spacing: float) -> float:
+    """About how many lattice points the body holds (its volume over a lattice cell), before sampling it."""
+    if shape in SHAPES:
+        volume = UNIT_VOLUME[shape]
+    else:
+        verts, faces = read_obj(Path(shape))
+        tri = verts[faces]
+        volume = abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum())) / 6
+    return volume * (scale / spacing) ** 3
 
 
 def sample_body(shape: str, scale: float, rotation: np.ndarray, spacing: float) -> np.ndarray:

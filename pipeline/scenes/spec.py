@@ -1,26 +1,22 @@
 """SceneSpec: a validated, versioned JSON document holding everything needed to rerun a scene."""
 from __future__ import annotations
 
-from pipeline.errors import UserInputError
-
 import json
-from dataclasses import asdict, dataclass, field
+import math
+from dataclasses import MISSING, asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
 
 from pipeline import config
-from pipeline.paths import atomic_write_text
+from pipeline.errors import SpecError
+from pipeline.paths import atomic_write_text, safe_name
 from pipeline.scenes import containers, shapes
 
 FORMAT, VERSION = "lfcc.scene", 1
 EFFECTS = {"viscosity": config.VISCOSITY_METHODS, "surface_tension": config.SURFACE_TENSION_METHODS,
            "vorticity": config.VORTICITY_METHODS, "drag": config.DRAG_METHODS}
-
-
-class SpecError(UserInputError):
-    """A scene spec that must not reach the solver; the message says what is wrong."""
 
 
 @dataclass
@@ -84,11 +80,15 @@ class SceneSpec:
         unknown = set(d) - known
         if unknown:
             raise SpecError(f"unknown scene spec keys: {', '.join(sorted(unknown))}")
+        missing = [k for k, f in cls.__dataclass_fields__.items() if k not in d and f.default is MISSING and f.default_factory is MISSING]
+        if missing:
+            raise SpecError(f"scene spec {d.get('scene_id', '?')!r} lacks {', '.join(missing)}")
+        safe_name("scene spec scene_id", d["scene_id"], SpecError)
         try:
             bodies = [Body(**b) for b in d["bodies"]]
             return cls(**{**d, "bodies": bodies})
         except (TypeError, KeyError) as err:
-            raise SpecError(f"malformed scene spec: {err}") from None
+            raise SpecError(f"malformed scene spec {d['scene_id']!r}: {err}") from None
 
     @classmethod
     def load(cls, path: Path) -> "SceneSpec":
@@ -104,14 +104,19 @@ def viscosity_coefficient(spec: dict) -> float:
     return float((spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0))
 
 
+def _finite_positive(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
 def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
     """Everything the solver would silently ignore or crash on, checked in Python first."""
+    safe_name("scene spec scene_id", spec.scene_id, SpecError)
     where = f"scene {spec.scene_id}"
-    if not (spec.particle_radius > 0 and np.isfinite(spec.particle_radius)):
-        raise SpecError(f"{where}: particle_radius must be positive, got {spec.particle_radius}")
+    if not _finite_positive(spec.particle_radius):
+        raise SpecError(f"{where}: particle_radius must be positive and finite, got {spec.particle_radius!r}")
     for key in ("density", "duration", "fps"):
-        if not getattr(spec, key) > 0:
-            raise SpecError(f"{where}: {key} must be positive, got {getattr(spec, key)}")
+        if not _finite_positive(getattr(spec, key)):
+            raise SpecError(f"{where}: {key} must be positive and finite, got {getattr(spec, key)!r}")
     try:
         container = containers.get(spec.container)
     except ValueError as err:
@@ -133,10 +138,14 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         if body.shape not in shapes.SHAPES and not Path(body.shape).is_file():
             raise SpecError(f"{where}: body {i} shape {body.shape!r} is neither a built-in shape "
                             f"({', '.join(shapes.SHAPES)}) nor an existing OBJ file")
-        if not body.scale > 0:
-            raise SpecError(f"{where}: body {i} scale must be positive, got {body.scale}")
-    parts = spec.body_particles()
+        if not _finite_positive(body.scale):
+            raise SpecError(f"{where}: body {i} scale must be positive and finite, got {body.scale!r}")
     r = spec.particle_radius
+    estimate = sum(shapes.estimated_count(b.shape, b.scale, 2 * r) for b in spec.bodies)
+    if estimate > shapes.ESTIMATE_SLACK * max_particles:
+        raise SpecError(f"{where}: its bodies would hold about {estimate:.3g} particles, over the limit of "
+                        f"{max_particles} (scene.max_particles): lower the bodies' scale")
+    parts = spec.body_particles()
     for i, p in enumerate(parts):
         if len(p) == 0:
             raise SpecError(f"{where}: body {i} is too small to hold a particle at radius {r}")

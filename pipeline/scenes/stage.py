@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from pipeline import tracking
-from pipeline.paths import Paths, atomic_write_text
+from pipeline.paths import Paths, atomic_write_text, safe_name
 from pipeline.scenes import sampling
 from pipeline.scenes.spec import SceneSpec, validate
 
@@ -42,7 +42,7 @@ def load_index(cfg) -> list[SceneSpec]:
         raise FileNotFoundError(f"no scene specs at {path}: run `lfcc scenes` (or `lfcc data`) with the same "
                                 f"dataset first")
     index = json.loads(path.read_text())
-    return [SceneSpec.load(path.parent / e["file"]) for e in index["scenes"]]
+    return [SceneSpec.load(path.parent / safe_name(f"{path}: scene file", e["file"])) for e in index["scenes"]]
 
 
 def run(cfg) -> Path:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pipeline.errors import UserInputError
 from pipeline.scenes.spec import viscosity_coefficient
 from pipeline.store.zarr_store import Store
 
@@ -42,6 +43,12 @@ class WindowDataset(torch.utils.data.IterableDataset):
         windows = [Window(sid, n) for sid in self.scene_ids
                    for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
         self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
+        if not self.windows:  # else a training loop waits forever for its first sample
+            longest = max(manifest[sid]["frames"] for sid in self.scene_ids)
+            raise UserInputError(f"{self.store_path}: no {split} windows: a window takes {window} frames "
+                                 f"(n, n+1, n+2), its {len(self.scene_ids)} scenes have at most {longest}; "
+                                 f"rebuild the store with a longer dataset.duration (at least {window - 1} frame "
+                                 f"intervals, e.g. dataset.duration=1.0)")
 
     def __len__(self) -> int:
         return len(self.windows)

@@ -16,8 +16,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from pipeline.paths import atomic_write_text
-from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
+from pipeline.paths import atomic_write_text, safe_name
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError
 
 FLUID, WALL = 0, 1
 SPLITS = ("train", "valid", "test")
@@ -93,7 +93,8 @@ def import_h5(in_dir: Path, store: Store, frames_per_chunk: int) -> int:
                     arrays["boundary_normals"] = np.zeros_like(box)
                 attrs = json.loads(grp.attrs["lfcc_attrs"]) if "lfcc_attrs" in grp.attrs else {"fps": 1.0 / dt}
                 attrs.pop("checksums", None)
-                scene_id = str(grp.attrs.get("lfcc_scene_id", f"{in_dir.name}-{split}-{name}"))
+                scene_id = safe_name(f"{path}/{name}: scene id (attribute lfcc_scene_id or the group name)",
+                                     str(grp.attrs.get("lfcc_scene_id", f"{in_dir.name}-{split}-{name}")), StoreError)
                 store.write_scene(scene_id, split, {k: arrays[k] for k in TRAJECTORIES + STATIC}, attrs,
                                   frames_per_chunk)
                 count += 1

@@ -20,14 +20,13 @@ from pipeline.errors import UserInputError
 import hashlib
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zarr
 
-from pipeline.paths import atomic_write_text
+from pipeline.paths import atomic_write_text, rmtree_inside, safe_name
 
 FORMAT, VERSION = "lfcc.store", 1
 TRAJECTORIES = ("positions", "velocities", "density")
@@ -63,14 +62,14 @@ class Store:
         if not self.manifest_path.exists():
             self._write_manifest({"format": FORMAT, "version": VERSION, "dataset": dataset,
                                   "dataset_version": version, "scenes": {}})
-        shutil.rmtree(self.staging, ignore_errors=True)  # partial writes of a killed run
+        rmtree_inside(self.staging, self.path)  # partial writes of a killed run
         return self
 
     @property
     def label(self) -> str:
         """<dataset>-v<version> as the store itself records it (a sweep's reference store has its own)."""
         m = self.manifest()
-        return f"{m['dataset']}-v{m['dataset_version']}"
+        return safe_name(f"{self.manifest_path}: dataset label", f"{m['dataset']}-v{m['dataset_version']}", StoreError)
 
     def manifest(self) -> dict:
         try:
@@ -91,7 +90,7 @@ class Store:
         self._write_manifest(m)
 
     def scene_dir(self, scene_id: str) -> Path:
-        return self.path / "scenes" / scene_id
+        return self.path / "scenes" / safe_name("scene id", scene_id, StoreError)
 
     def is_complete(self, scene_id: str) -> bool:
         entry = self.manifest()["scenes"].get(scene_id, {})
@@ -104,8 +103,9 @@ class Store:
     def write_scene(self, scene_id: str, split: str, arrays: dict[str, np.ndarray], attrs: dict[str, Any],
                     frames_per_chunk: int, manifest_extra: dict[str, Any] | None = None) -> None:
         """Write into .staging, then rename into scenes/: visible only when complete."""
+        final = self.scene_dir(scene_id)  # checks the id before any path is built from it
         tmp = self.staging / scene_id
-        shutil.rmtree(tmp, ignore_errors=True)
+        rmtree_inside(tmp, self.path)
         group = zarr.open_group(tmp, mode="w", zarr_format=3)
         sums = {}
         for name in TRAJECTORIES:
@@ -122,9 +122,7 @@ class Store:
             group.create_array(name, data=data)
             sums[name] = checksum(data)
         group.attrs.update({**attrs, "checksums": sums})
-        final = self.scene_dir(scene_id)
-        if final.exists():
-            shutil.rmtree(final)
+        rmtree_inside(final, self.path)
         os.replace(tmp, final)
         try:
             self.staging.rmdir()
