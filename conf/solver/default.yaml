@@ -12,8 +12,9 @@ boundary: nogina_sellan_2026
 map_resolution: [20, 40, 20]
 threads: 1
 timeout_s: 1800.0
-# A scene fails ground truth when it blows up. Measured (docs/ground-truth.md): in 16 scenes of the
-# default and demo presets no particle left the container, and energy rose at most 34 % above frame
-# 0's (impact splashes); a vorticity-confinement scene that shot particles at 23 m/s gained 354 %.
+# A scene fails ground truth when it blows up. Measured (README, Data): in 15 scenes of the
+# default and demo presets (solver default and dlf2020) no particle left the container and energy
+# rose at most 34 % above frame 0's (impact splashes); a vorticity-confinement scene whose particles
+# flew at 23 m/s gained 354 %.
 max_outside_fraction: 0.01  # of the particles, in any frame (as lfcc data verify)
 max_energy_gain: 1.0        # kinetic + potential (above the container's lowest point) over frame 0's

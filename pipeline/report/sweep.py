@@ -24,11 +24,11 @@ from pipeline.bench import groundtruth as effect_bench
 from pipeline.bench.timing import machine
 from pipeline.config import SolverConfig
 from pipeline.groundtruth.stage import finished, job_key, run_worker
-from pipeline.paths import Paths, atomic_write_text, model_dir
+from pipeline.paths import Paths, atomic_write_text, model_dir, safe_name
 from pipeline.report import accuracy_cost
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.stage import write_job
-from pipeline.store.zarr_store import Store
+from pipeline.store.zarr_store import Store, StoreError
 
 LFCC = [sys.executable, "-m", "pipeline.cli"]
 SHARED_GROUPS = ("dataset", "paths", "tracking", "scene")  # the report's overrides its train/eval runs share
@@ -157,7 +157,8 @@ def run_sweep(cfg, tr) -> Path:
     store = Store(cfg.dataset.store)
     specs, base = sweep_scenes(cfg, store)
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
-    jobs = paths.groundtruth / f"{store.manifest()['dataset']}-{sw.name}"
+    jobs = paths.groundtruth / safe_name(f"{store.manifest_path}: dataset", f"{store.manifest()['dataset']}-{sw.name}",
+                                         StoreError)
     ref_store, refs = reference_store(cfg, store, specs, reference, jobs)
     points = []
     for label, changes in tqdm(sw.solver.items(), desc="DFSPH settings", unit="setting"):

@@ -80,7 +80,8 @@ class SceneSpec:
         unknown = set(d) - known
         if unknown:
             raise SpecError(f"unknown scene spec keys: {', '.join(sorted(unknown))}")
-        missing = [k for k, f in cls.__dataclass_fields__.items() if k not in d and f.default is MISSING and f.default_factory is MISSING]
+        missing = [k for k, f in cls.__dataclass_fields__.items()
+                   if k not in d and f.default is MISSING and f.default_factory is MISSING]
         if missing:
             raise SpecError(f"scene spec {d.get('scene_id', '?')!r} lacks {', '.join(missing)}")
         safe_name("scene spec scene_id", d["scene_id"], SpecError)
