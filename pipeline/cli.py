@@ -89,15 +89,14 @@ def _hydra_flags(args: list[str]) -> bool:
     return any(a.startswith("-") for a in args)
 
 
-def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
-    """Compose and validate the config before any work; exit 2 naming the key if it is wrong."""
+def _precheck(name: str, stage: Stage, overrides: list[str]):
+    """The composed, validated config, before any work; exit 2 naming the key if it is wrong."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from pipeline import config
-    from pipeline.errors import UserInputError
-    from pipeline.paths import CONF_DIR, ensure_root
+    from pipeline.paths import CONF_DIR
 
     plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
     try:
@@ -113,7 +112,15 @@ def _precheck(name: str, stage: Stage, overrides: list[str]) -> None:
         print(f"lfcc {name}: config error: {msg}\n(see `lfcc {name} --cfg job` for the composed config, "
               f"`lfcc {name} --help` for the groups)", file=sys.stderr)
         raise SystemExit(EXIT_CONFIG) from None
-    try:  # before Hydra makes its run folder under the root
+    return cfg
+
+
+def _check_root(name: str, cfg) -> None:
+    """Make the output root before Hydra makes its run folder in it: one clear line if it cannot be."""
+    from pipeline.errors import UserInputError
+    from pipeline.paths import ensure_root
+
+    try:
         ensure_root(cfg.paths.root)
     except UserInputError as err:
         print(f"lfcc {name}: {err}", file=sys.stderr)
@@ -160,7 +167,7 @@ def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
 
     config.register()
     if not _hydra_flags(args):
-        _precheck(name, stage, args)
+        _check_root(name, _precheck(name, stage, args))
 
     @hydra.main(config_path=str(CONF_DIR), config_name=stage.config, version_base="1.3")
     def app(cfg):

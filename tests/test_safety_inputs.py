@@ -337,12 +337,16 @@ def test_huge_bodies_are_refused_before_their_lattice_is_allocated():
     d["bodies"][0]["scale"] = 30.0  # its lattice alone would be ~30 GB
     tracemalloc.start()
     try:
-        with pytest.raises(SpecError, match=r"about .* particles, over the limit of 60000"):
+        with pytest.raises(SpecError, match=r"body 0 does not fit: its volume, about .* m\^3, exceeds the "
+                                            r"container's 16 m\^3"):
             validate(SceneSpec.from_dict(d), max_particles=60000)
+        d["bodies"][0]["scale"] = 1.5  # fits the box, but holds thousands of particles
+        with pytest.raises(SpecError, match=r"about [0-9.e+]+ particles, over the limit of 1000"):
+            validate(SceneSpec.from_dict(d), max_particles=1000)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert peak < 50 * 2 ** 20
+    assert peak < 20 * 2 ** 20
 
 
 def test_scenes_with_huge_scales_exit_2_quickly(tmp_path):

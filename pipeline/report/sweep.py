@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -146,7 +147,8 @@ def sweep_scenes(cfg, store: Store) -> tuple[list[SceneSpec], dict]:
     if not scene_ids:
         raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes: build it with `lfcc data`")
     specs = [SceneSpec.from_dict(store.open_scene(s).attrs["spec"]) for s in scene_ids]
-    return specs, dict(store.open_scene(scene_ids[0]).attrs["solver"])
+    # settings added since the store was built (the blow-up thresholds) take today's defaults
+    return specs, {**asdict(SolverConfig()), **store.open_scene(scene_ids[0]).attrs["solver"]}
 
 
 def run_sweep(cfg, tr) -> Path:

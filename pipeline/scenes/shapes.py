@@ -111,15 +111,18 @@ def unit_extent(shape: str) -> float:
     return float(np.abs(verts - verts.mean(0)).max())
 
 
+def volume(shape: str, scale: float) -> float:
+    """The scaled shape's volume (m^3); an OBJ mesh's from its triangles (it is closed and oriented)."""
+    if shape in SHAPES:
+        return UNIT_VOLUME[shape] * scale ** 3
+    verts, faces = read_obj(Path(shape))
+    tri = verts[faces]
+    return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum())) / 6 * scale ** 3
+
+
 def estimated_count(shape: str, scale: float, spacing: float) -> float:
     """About how many lattice points the body holds (its volume over a lattice cell), before sampling it."""
-    if shape in SHAPES:
-        volume = UNIT_VOLUME[shape]
-    else:
-        verts, faces = read_obj(Path(shape))
-        tri = verts[faces]
-        volume = abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum())) / 6
-    return volume * (scale / spacing) ** 3
+    return volume(shape, scale) / spacing ** 3
 
 
 def sample_body(shape: str, scale: float, rotation: np.ndarray, spacing: float) -> np.ndarray:

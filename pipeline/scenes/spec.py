@@ -135,12 +135,17 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
             raise SpecError(f"{where}: {name} parameters {bad} must be numbers >= 0")
     if not spec.bodies:
         raise SpecError(f"{where}: no fluid bodies")
+    room = float(np.prod(np.subtract(*container.bounds()[::-1])))  # its bounding box: an upper bound
     for i, body in enumerate(spec.bodies):
         if body.shape not in shapes.SHAPES and not Path(body.shape).is_file():
             raise SpecError(f"{where}: body {i} shape {body.shape!r} is neither a built-in shape "
                             f"({', '.join(shapes.SHAPES)}) nor an existing OBJ file")
         if not _finite_positive(body.scale):
             raise SpecError(f"{where}: body {i} scale must be positive and finite, got {body.scale!r}")
+        volume = shapes.volume(body.shape, body.scale)  # cheap, before any lattice is sampled
+        if volume > room:
+            raise SpecError(f"{where}: body {i} does not fit: its volume, about {volume:.3g} m^3, exceeds the "
+                            f"container's {room:.3g} m^3")
     r = spec.particle_radius
     estimate = sum(shapes.estimated_count(b.shape, b.scale, 2 * r) for b in spec.bodies)
     if estimate > shapes.ESTIMATE_SLACK * max_particles:
