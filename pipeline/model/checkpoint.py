@@ -18,6 +18,7 @@ from omegaconf import OmegaConf
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
+from pipeline.paths import safe_name
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
 
@@ -91,7 +92,8 @@ def trained_model(path: Path) -> TrainedModel:
     net = build_model(cfg.model)
     load_weights(net, state["model"], path)
     net.eval()
-    return TrainedModel(net, cfg.tracking.run_name or "default", state.get("run_id"), int(state["iteration"]),
+    label = safe_name(f"{path}: stored tracking.run_name", cfg.tracking.run_name or "default", CheckpointError)
+    return TrainedModel(net, label, state.get("run_id"), int(state["iteration"]),
                         OmegaConf.to_container(cfg))
 
 
@@ -119,7 +121,7 @@ def resolve_checkpoint(cfg, ref: str | None) -> Path:
                                   f"dataset and experiment), or name one: a path, runs:/RUN_ID or dlf:WEIGHTS_FILE")
         return path
     if ref.startswith(RUNS_PREFIX):
-        run_id = ref[len(RUNS_PREFIX):].strip("/").split("/")[0]
+        run_id = safe_name("runs:/ run id", ref[len(RUNS_PREFIX):].strip("/").split("/")[0], CheckpointError)
         dst = Paths.from_config(cfg.paths).eval / "downloads" / run_id
         try:
             return tracking.download_artifact(cfg, run_id, "checkpoints/last.pt", dst)

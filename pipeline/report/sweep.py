@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +25,11 @@ from pipeline.bench import groundtruth as effect_bench
 from pipeline.bench.timing import machine
 from pipeline.config import SolverConfig
 from pipeline.groundtruth.stage import finished, job_key, run_worker
-from pipeline.paths import Paths, atomic_write_text, model_dir
+from pipeline.paths import Paths, atomic_write_text, model_dir, safe_name
 from pipeline.report import accuracy_cost
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.stage import write_job
-from pipeline.store.zarr_store import Store
+from pipeline.store.zarr_store import Store, StoreError
 
 LFCC = [sys.executable, "-m", "pipeline.cli"]
 SHARED_GROUPS = ("dataset", "paths", "tracking", "scene")  # the report's overrides its train/eval runs share
@@ -147,7 +148,8 @@ def sweep_scenes(cfg, store: Store) -> tuple[list[SceneSpec], dict]:
     if not scene_ids:
         raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes: build it with `lfcc data`")
     specs = [SceneSpec.from_dict(store.open_scene(s).attrs["spec"]) for s in scene_ids]
-    return specs, dict(store.open_scene(scene_ids[0]).attrs["solver"])
+    # settings added since the store was built (the blow-up thresholds) take today's defaults
+    return specs, {**asdict(SolverConfig()), **store.open_scene(scene_ids[0]).attrs["solver"]}
 
 
 def run_sweep(cfg, tr) -> Path:
@@ -158,7 +160,8 @@ def run_sweep(cfg, tr) -> Path:
     store = Store(cfg.dataset.store)
     specs, base = sweep_scenes(cfg, store)
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
-    jobs = paths.groundtruth / f"{store.manifest()['dataset']}-{sw.name}"
+    jobs = paths.groundtruth / safe_name(f"{store.manifest_path}: dataset", f"{store.manifest()['dataset']}-{sw.name}",
+                                         StoreError)
     ref_store, refs = reference_store(cfg, store, specs, reference, jobs)
     points = []
     for label, changes in tqdm(sw.solver.items(), desc="DFSPH settings", unit="setting"):

@@ -25,7 +25,6 @@ import ctypes.util
 import hashlib
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -34,7 +33,7 @@ import zarr
 
 from pipeline import locks
 from pipeline.errors import UserInputError
-from pipeline.paths import atomic_write_text
+from pipeline.paths import atomic_write_text, rmtree_inside, safe_name
 
 FORMAT, VERSION = "lfcc.store", 1
 TRAJECTORIES = ("positions", "velocities", "density")
@@ -106,14 +105,14 @@ class Store:
         if not self.manifest_path.exists():
             self._write_manifest({"format": FORMAT, "version": VERSION, "dataset": dataset,
                                   "dataset_version": version, "scenes": {}})
-        shutil.rmtree(self.staging, ignore_errors=True)  # partial writes of a killed run
+        rmtree_inside(self.staging, self.path)  # partial writes of a killed run
         return self
 
     @property
     def label(self) -> str:
         """<dataset>-v<version> as the store itself records it (a sweep's reference store has its own)."""
         m = self.manifest()
-        return f"{m['dataset']}-v{m['dataset_version']}"
+        return safe_name(f"{self.manifest_path}: dataset label", f"{m['dataset']}-v{m['dataset_version']}", StoreError)
 
     def manifest(self) -> dict:
         try:
@@ -137,7 +136,7 @@ class Store:
         self._write_manifest(m)
 
     def scene_dir(self, scene_id: str) -> Path:
-        return self.path / "scenes" / scene_id
+        return self.path / "scenes" / safe_name("scene id", scene_id, StoreError)
 
     def is_complete(self, scene_id: str) -> bool:
         entry = self.manifest()["scenes"].get(scene_id, {})
@@ -150,8 +149,9 @@ class Store:
     def write_scene(self, scene_id: str, split: str, arrays: dict[str, np.ndarray], attrs: dict[str, Any],
                     frames_per_chunk: int, manifest_extra: dict[str, Any] | None = None) -> None:
         """Write into .staging, then rename into scenes/: visible only when complete."""
+        final = self.scene_dir(scene_id)  # checks the id before any path is built from it
         tmp = self.staging / scene_id
-        shutil.rmtree(tmp, ignore_errors=True)
+        rmtree_inside(tmp, self.path)
         group = zarr.open_group(tmp, mode="w", zarr_format=3)
         sums = {}
         for name in TRAJECTORIES:
@@ -168,7 +168,7 @@ class Store:
             group.create_array(name, data=data)
             sums[name] = checksum(data)
         group.attrs.update({**attrs, "checksums": sums})
-        self._swap_in(tmp, self.scene_dir(scene_id))
+        self._swap_in(tmp, final)
         try:
             self.staging.rmdir()
         except OSError:  # another scene is being staged
@@ -183,12 +183,12 @@ class Store:
         if not final.exists():
             os.replace(new, final)
         elif _exchange(new, final):
-            shutil.rmtree(new)  # now the old version
+            rmtree_inside(new, self.path)  # now the old version
         else:  # no atomic exchange here: the old version is moved aside just before the new one lands
             old = new.with_name(f"{new.name}.old")
             os.replace(final, old)
             os.replace(new, final)
-            shutil.rmtree(old)
+            rmtree_inside(old, self.path)
 
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
