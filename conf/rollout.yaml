@@ -1,4 +1,5 @@
-# lfcc rollout: the learned simulator on a scene, exported.
+# lfcc rollout: the learned simulator on a scene (rollout.scene), exported and rendered;
+# with +suite=stability, the hard-case stability suite (docs/stability.md).
 defaults:
   - schema_rollout
   - common
@@ -7,7 +8,7 @@ defaults:
   - dataset: default
   - model: cconv
   - train: default
-  - eval: default
+  - rollout: default
   - _self_
 
 stage: rollout

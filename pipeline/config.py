@@ -52,6 +52,7 @@ class PathsConfig:
     checkpoints: str = "${.root}/checkpoints"
     eval: str = "${.root}/eval"
     reports: str = "${.root}/reports"
+    rollouts: str = "${.root}/rollouts"
     mlruns: str = "${.root}/mlruns"
     runs: str = "${.root}/runs"
 
@@ -294,6 +295,79 @@ class EvalConfig:
         _positive("eval.timing_repeats", self.timing_repeats)
 
 
+EXPORT_FORMATS = ("npz", "ply", "vtk")
+SIMULATORS = ("learned", "groundtruth")
+# the suite's checks (rollout.suite.thresholds keys); a non-finite value always fails
+CHECKS = ("left_total", "leaving_frame", "speed_factor", "energy_growth", "compression_mean", "rest_drift_mm",
+          "rest_speed")
+
+
+@dataclass
+class Threshold:
+    value: float
+    reason: str
+
+
+@dataclass
+class SuiteConfig:
+    """`lfcc rollout +suite=stability`: the hard cases on a learned model and on the DFSPH ground truth."""
+
+    name: str = "stability"
+    scenes: list[str] = field(default_factory=list)  # preset names (conf/rollout/scenes/) or SceneSpec paths
+    at_rest: list[str] = field(default_factory=list)  # scenes that must stay at rest (the rest_* checks)
+    simulators: list[str] = field(default_factory=lambda: list(SIMULATORS))
+    max_frames: Optional[int] = None  # cap every scene's frames (a quick run); None: each spec's duration
+    density_every: int = 5
+    thresholds: dict[str, Threshold] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.scenes:
+            raise ConfigError("rollout.suite.scenes is empty: name at least one scene")
+        for s in self.simulators:
+            _choice("rollout.suite.simulators", s, SIMULATORS)
+        for name in self.thresholds:
+            _choice("rollout.suite.thresholds", name, CHECKS)
+        missing = set(self.at_rest) - set(self.scenes)
+        if missing:
+            raise ConfigError(f"rollout.suite.at_rest names scenes not in rollout.suite.scenes: {sorted(missing)}")
+        if self.max_frames is not None:
+            _positive("rollout.suite.max_frames", self.max_frames)
+        _positive("rollout.suite.density_every", self.density_every)
+
+
+@dataclass
+class RolloutConfig:
+    # null: the checkpoint this config's training wrote; a path; runs:/<mlflow run id>; dlf:<DLF weights file>
+    checkpoint: Optional[str] = None
+    scene: Optional[str] = None  # a SceneSpec JSON, or the name of a preset in conf/rollout/scenes/
+    frames: Optional[int] = None  # steps after frame 0; None: the scene's duration
+    export: list[str] = field(default_factory=list)  # npz, ply, vtk
+    npz_layout: str = "run"  # run (one file, particles by id) | frame (one file per frame)
+    render: bool = False
+    render_every: int = 1  # every k-th frame is drawn
+    gif_fps: float = 25.0
+    domain_box: Optional[list[list[float]]] = None  # [[x, y, z] low, [x, y, z] high]: particles outside removed
+    max_speed: Optional[float] = None  # clamp (m/s), off by default
+    max_correction: Optional[float] = None  # clamp of the network's correction (m per step), off by default
+    suite: Optional[SuiteConfig] = None
+
+    def __post_init__(self) -> None:
+        for f in self.export:
+            _choice("rollout.export", f, EXPORT_FORMATS)
+        _choice("rollout.npz_layout", self.npz_layout, ("run", "frame"))
+        _positive("rollout.render_every", self.render_every)
+        _positive("rollout.gif_fps", self.gif_fps)
+        if self.frames is not None:
+            _positive("rollout.frames", self.frames)
+        for key in ("max_speed", "max_correction"):
+            if getattr(self, key) is not None:
+                _positive(f"rollout.{key}", getattr(self, key))
+        box = self.domain_box
+        if box is not None and not (len(box) == 2 and all(len(c) == 3 for c in box)
+                                    and all(lo < hi for lo, hi in zip(*box))):
+            raise ConfigError(f"rollout.domain_box={box} must be [[x, y, z] low, [x, y, z] high] with low < high")
+
+
 @dataclass
 class BenchConfig:
     target: str = "ops"  # ops | groundtruth | train
@@ -337,6 +411,11 @@ class TrainStageConfig(_Common):
 @dataclass
 class EvalStageConfig(TrainStageConfig):
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+@dataclass
+class RolloutStageConfig(TrainStageConfig):
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
 
 
 @dataclass
@@ -404,7 +483,7 @@ SCHEMAS = {
     "train": TrainStageConfig,
     "eval": EvalStageConfig,
     "report": ReportStageConfig,
-    "rollout": EvalStageConfig,
+    "rollout": RolloutStageConfig,
     "estimate": EvalStageConfig,
     "bench": BenchStageConfig,
     "demo": DemoStageConfig,

@@ -33,6 +33,14 @@ class StageFailed(LfccError):
     """The stage ran, but some of its work failed (named in the message): exit 1."""
 
 
+class NonFiniteState(StageFailed):
+    """A simulation produced a non-finite position or velocity; names the frame and the particles."""
+
+    def __init__(self, message: str, frame: int, particles: list[int]):
+        super().__init__(message)
+        self.frame, self.particles = frame, particles
+
+
 class NotBuilt(LfccError):
     """A stage or option that does not exist yet: exit 3."""
 

@@ -1,10 +1,12 @@
 """The output root and its stable sub-folders: the one place that knows the layout."""
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
@@ -18,6 +20,7 @@ class Paths:
     checkpoints: Path
     eval: Path
     reports: Path
+    rollouts: Path
     mlruns: Path
     runs: Path
 
@@ -45,3 +48,15 @@ def model_dir(cfg, run_name: str | None = None) -> Path:
     """Where `lfcc train` keeps a run's checkpoints: <checkpoints>/<dataset>-v<version>/<run name or default>."""
     name = run_name or cfg.tracking.run_name or "default"
     return Paths.from_config(cfg.paths).checkpoints / f"{cfg.dataset.name}-v{cfg.dataset.version}" / name
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """A temporary path beside `path` for a library to write to; renamed onto `path` when the block ends."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

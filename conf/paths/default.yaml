@@ -6,5 +6,6 @@ dataset: ${.root}/dataset
 checkpoints: ${.root}/checkpoints
 eval: ${.root}/eval
 reports: ${.root}/reports
+rollouts: ${.root}/rollouts
 mlruns: ${.root}/mlruns
 runs: ${.root}/runs

@@ -29,6 +29,7 @@ EFFECT_GETTERS = {"viscosity": "getViscosityMethod", "surface_tension": "getSurf
                   "vorticity": "getVorticityMethod", "drag": "getDragMethod"}
 FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
+MIN_PARTICLES = 8  # the smallest lattice block the solver fills (2 x 2 x 2)
 
 
 def import_solver():
@@ -65,7 +66,8 @@ def block_dims(n: int) -> list[tuple[int, int, int]]:
                 a4 = rest - 9 * b - 6 * c
                 if a4 == 0 or (a4 % 4 == 0 and a4 >= 8):
                     return [(s, s, s)] + slab(9 * b, 9, (3, 3)) + slab(6 * c, 6, (2, 3)) + slab(a4, 4, (2, 2))
-    raise ValueError(f"{n} fluid particles cannot be laid out in solver blocks; a scene needs at least 8")
+    raise ValueError(f"{n} fluid particles cannot be laid out in solver blocks; a scene needs at least "
+                     f"{MIN_PARTICLES}")
 
 
 def _fluid_blocks(n: int, radius: float) -> list[dict]:

@@ -17,7 +17,7 @@ import numpy as np
 from pipeline.groundtruth import effects as fx
 from pipeline.groundtruth import splishsplash as sph
 from pipeline.paths import atomic_write_text
-from pipeline.scenes import boundary, containers
+from pipeline.scenes import containers
 from pipeline.scenes.spec import SceneSpec, validate
 
 ARRAYS = ("positions", "velocities", "density", "boundary_points", "boundary_normals")
@@ -36,12 +36,27 @@ def save_array(path: Path, a: np.ndarray) -> None:
     tmp.replace(path)
 
 
+def unsupported(spec: SceneSpec) -> str | None:
+    """Why the solver side cannot simulate this scene (None: it can); such scenes are learned-only."""
+    if spec.emitters:
+        return "emitters (the solver is given a fixed particle set)"
+    if spec.obstacles:
+        return "obstacles (the solver is given one wall mesh)"
+    n = sum(len(p) for p in spec.body_particles())
+    if n < sph.MIN_PARTICLES:
+        return f"{n} particles (SPlisHSPlasH's fluid blocks hold at least {sph.MIN_PARTICLES})"
+    return None
+
+
 def simulate(job: Path) -> dict:
     spec = SceneSpec.load(job / "spec.json")
     solver = _Solver(json.loads((job / "solver.json").read_text()))
     validate(spec)
-    container = containers.get(spec.container)
-    verts, faces = container.mesh()
+    reason = unsupported(spec)
+    if reason:
+        raise ValueError(f"the ground truth cannot take this scene: {reason}")
+    scene_domain = spec.domain()
+    verts, faces = scene_domain.container_mesh()
     containers.write_obj(job / "container.obj", verts, faces)
     pos0, vel0 = spec.initial_state()
     scene = sph.scene_config(spec, solver, job / "container.obj", len(pos0))
@@ -77,7 +92,7 @@ def simulate(job: Path) -> dict:
     stepped = (frames - 2) / spec.fps if frames > 2 else spec.duration
     sim.close()
     out["density"][0] = out["density"][1]  # the solver computes density on its first step
-    points, normals = boundary.sample_surface(verts, faces, spec.particle_radius, spec.seed)
+    points, normals = scene_domain.boundary_particles(spec.particle_radius, spec.seed)
     out["boundary_points"], out["boundary_normals"] = points, normals
     for name in ARRAYS:
         save_array(job / f"{name}.npy", out[name])
@@ -86,7 +101,7 @@ def simulate(job: Path) -> dict:
             "boundary_particles": len(points), "solver_s": solver_s, "setup_s": float(stamps[1] - start),
             "stepping_s": stepping_s, "wall_s_per_sim_s": stepping_s / stepped,
             "max_mean_compression": float(compression.max()) if len(compression) else 0.0,
-            "fraction_outside": containers.fraction_outside(container, out["positions"], spec.particle_radius),
+            "fraction_outside": containers.fraction_outside(scene_domain, out["positions"], spec.particle_radius),
             "solver_methods": active, "solver_setup": setup,
             "threads": int(solver.threads)}
 

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.paths import atomic_write_text
+from pipeline.scenes import shapes
 
 TOP = 4.0
 
@@ -89,16 +90,37 @@ class Container:
 CONTAINERS = {name: Container(name) for name in FLOORS}
 
 
+class MeshContainer:
+    """A closed OBJ mesh with outward normals used as a container (a scene's `container` given as a path)."""
+
+    def __init__(self, path: str):
+        self.name = str(path)
+        self.verts, self.faces = shapes.read_obj(Path(path))
+
+    def inside(self, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        return shapes.inside_mesh(self.verts, self.faces, np.asarray(p, dtype=np.float64), margin)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.verts.min(0), self.verts.max(0)
+
+    def mesh(self, resolution: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        return self.verts, self.faces
+
+
 def fraction_outside(container: Container, points: np.ndarray, tolerance: float) -> float:
     """Share of points [..., 3] not inside the container, allowing `tolerance` past its walls."""
     flat = np.asarray(points).reshape(-1, 3)
     return float((~container.inside(flat, margin=-tolerance)).mean()) if len(flat) else 0.0
 
 
-def get(name: str) -> Container:
-    if name not in CONTAINERS:
-        raise ValueError(f"unknown container {name!r}; choose one of: {', '.join(CONTAINERS)}")
-    return CONTAINERS[name]
+def get(name: str) -> Container | MeshContainer:
+    """A built-in container by name, or a closed OBJ mesh by path."""
+    if name in CONTAINERS:
+        return CONTAINERS[name]
+    if name.endswith(".obj") and Path(name).is_file():
+        return MeshContainer(name)
+    raise ValueError(f"unknown container {name!r}; choose one of: {', '.join(CONTAINERS)}, or the path of a "
+                     f"closed OBJ mesh")
 
 
 def _square_mesh(c: Container, n: int):

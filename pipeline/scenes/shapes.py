@@ -64,6 +64,41 @@ def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndar
     return hits % 2 == 1
 
 
+def distance_to_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    """Each point's distance to the mesh surface: to a face's plane where it projects inside the face,
+    else to the nearest edge (the closest point of a triangle is on one or the other)."""
+    tri = verts[faces]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    edges = [(a, b), (b, c), (c, a)]
+    out = np.empty(len(p))
+    for start in range(0, len(p), chunk):
+        q = p[start:start + chunk, None, :]
+        height = ((q - a) * n).sum(-1)
+        foot = q - height[..., None] * n
+        inside = np.ones(height.shape, dtype=bool)
+        best = np.full(height.shape, np.inf)
+        for e0, e1 in edges:
+            d = e1 - e0
+            inside &= (np.cross(d, foot - e0) * n).sum(-1) >= 0
+            t = np.clip(((q - e0) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0, 1)
+            best = np.minimum(best, np.linalg.norm(q - (e0 + t[..., None] * d), axis=-1))
+        out[start:start + chunk] = np.where(inside, np.abs(height), best).min(1)
+    return out
+
+
+def inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Inside a closed mesh at least `margin` from its surface (a negative margin: up to -margin outside)."""
+    inside = _inside_mesh(verts, faces, p)
+    if margin == 0:
+        return inside
+    near = np.zeros(len(p), dtype=bool)
+    check = inside if margin > 0 else ~inside  # the distance is needed only where it can change the answer
+    near[check] = distance_to_mesh(verts, faces, p[check]) < abs(margin)
+    return inside & ~near if margin > 0 else inside | near
+
+
 def unit_extent(shape: str) -> float:
     """Half-size of the unit shape's bounding box (OBJ meshes: their own)."""
     if shape in SHAPES:

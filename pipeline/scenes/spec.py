@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline import config
 from pipeline.paths import atomic_write_text
-from pipeline.scenes import containers, shapes
+from pipeline.scenes import domain, shapes
 
 FORMAT, VERSION = "lfcc.scene", 1
 EFFECTS = {"viscosity": config.VISCOSITY_METHODS, "surface_tension": config.SURFACE_TENSION_METHODS,
@@ -37,6 +37,35 @@ class Body:
 
 
 @dataclass
+class Obstacle:
+    """A static closed OBJ mesh inside the container (centred on its vertex mean, scaled, rotated, placed)."""
+
+    mesh: str
+    scale: float = 1.0
+    rotation: list[list[float]] = field(default_factory=lambda: np.eye(3).tolist())
+    position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
+class Emitter:
+    """A nozzle that adds layers of particles (a 2 r lattice across its opening) while the scene runs."""
+
+    shape: str  # disc (size: radius) | square (size: half the side)
+    size: float
+    position: list[float]
+    direction: list[float]
+    speed: float  # m/s along direction
+    rate: Optional[float] = None  # layers per second; None: speed / (2 r), a continuous jet
+    start: float = 0.0  # s
+    stop: Optional[float] = None  # s; None: the end of the scene
+
+
+EMITTER_SHAPES = ("disc", "square")
+# keys added for rollouts; left out of the JSON at their defaults, so older specs (and their job keys) are unchanged
+EXTENSIONS = {"offset": [0.0, 0.0, 0.0], "obstacles": [], "emitters": [], "allow_outside": False}
+
+
+@dataclass
 class SceneSpec:
     scene_id: str
     split: str
@@ -50,13 +79,21 @@ class SceneSpec:
     effects: dict[str, Optional[dict[str, Any]]] = field(default_factory=dict)
     format: str = FORMAT
     version: int = VERSION
+    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # the whole scene moved by this
+    obstacles: list[Obstacle] = field(default_factory=list)
+    emitters: list[Emitter] = field(default_factory=list)
+    allow_outside: bool = False  # a hard case: bodies may start on or past the walls
 
     @property
     def num_frames(self) -> int:
         return int(round(self.duration * self.fps)) + 1
 
     def body_particles(self) -> list[np.ndarray]:
-        return [b.particles(2 * self.particle_radius) for b in self.bodies]
+        return [b.particles(2 * self.particle_radius) + np.asarray(self.offset) for b in self.bodies]
+
+    def domain(self) -> domain.Domain:
+        return domain.of(self.container, self.offset,
+                         [(o.mesh, o.scale, o.rotation, o.position) for o in self.obstacles])
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities of all fluid particles, bodies in order."""
@@ -69,7 +106,8 @@ class SceneSpec:
         return {k: v for k, v in self.effects.items() if v is not None}
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=1)
+        d = asdict(self)
+        return json.dumps({k: v for k, v in d.items() if k not in EXTENSIONS or v != EXTENSIONS[k]}, indent=1)
 
     def save(self, path: Path) -> None:
         atomic_write_text(path, self.to_json())
@@ -85,8 +123,10 @@ class SceneSpec:
         if unknown:
             raise SpecError(f"unknown scene spec keys: {', '.join(sorted(unknown))}")
         try:
-            bodies = [Body(**b) for b in d["bodies"]]
-            return cls(**{**d, "bodies": bodies})
+            parts = {"bodies": [Body(**b) for b in d["bodies"]],
+                     "obstacles": [Obstacle(**o) for o in d.get("obstacles", [])],
+                     "emitters": [Emitter(**e) for e in d.get("emitters", [])]}
+            return cls(**{**d, **parts})
         except (TypeError, KeyError) as err:
             raise SpecError(f"malformed scene spec: {err}") from None
 
@@ -96,7 +136,19 @@ class SceneSpec:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise SpecError(f"{path}: cannot read scene spec: {err}") from None
-        return cls.from_dict(d)
+        return cls.from_dict(_resolve_meshes(d, Path(path).parent))
+
+
+def _resolve_meshes(d: dict, folder: Path) -> dict:
+    """OBJ paths relative to the spec's own folder (how presets name their meshes) made absolute."""
+    def resolve(name: str) -> str:
+        return str((folder / name).resolve()) if name.endswith(".obj") and (folder / name).is_file() else name
+
+    d = dict(d)
+    d["container"] = resolve(str(d.get("container", "")))
+    d["bodies"] = [{**b, "shape": resolve(str(b.get("shape", "")))} for b in d.get("bodies", [])]
+    d["obstacles"] = [{**o, "mesh": resolve(str(o.get("mesh", "")))} for o in d.get("obstacles", [])]
+    return d
 
 
 def viscosity_coefficient(spec: dict) -> float:
@@ -113,9 +165,10 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         if not getattr(spec, key) > 0:
             raise SpecError(f"{where}: {key} must be positive, got {getattr(spec, key)}")
     try:
-        container = containers.get(spec.container)
-    except ValueError as err:
+        container = spec.domain()
+    except (ValueError, OSError) as err:
         raise SpecError(f"{where}: {err}") from None
+    _validate_emitters(spec, container)
     for name, params in spec.effects.items():
         if name not in EFFECTS:
             raise SpecError(f"{where}: unknown effect {name!r}; known effects: {', '.join(EFFECTS)}")
@@ -141,9 +194,9 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         if len(p) == 0:
             raise SpecError(f"{where}: body {i} is too small to hold a particle at radius {r}")
         outside = int((~container.inside(p, margin=r * 0.5)).sum())
-        if outside:
+        if outside and not spec.allow_outside:
             raise SpecError(f"{where}: body {i} does not fit: {outside} of its {len(p)} particles lie outside "
-                            f"the container {spec.container!r}")
+                            f"the container {spec.container!r} or inside an obstacle")
     pos = np.concatenate(parts)
     if len(pos) > max_particles:
         raise SpecError(f"{where}: {len(pos)} particles exceed the limit of {max_particles} (scene.max_particles)")
@@ -153,3 +206,21 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
     keys, counts = np.unique(cell[first_owner], axis=0, return_counts=True)
     if (counts > 1).any():
         raise SpecError(f"{where}: bodies overlap ({int((counts > 1).sum())} shared cells)")
+
+
+def _validate_emitters(spec: SceneSpec, fluid_domain) -> None:
+    where = f"scene {spec.scene_id}"
+    for i, e in enumerate(spec.emitters):
+        if e.shape not in EMITTER_SHAPES:
+            raise SpecError(f"{where}: emitter {i} shape {e.shape!r} is not one of {', '.join(EMITTER_SHAPES)}")
+        if not (e.size >= spec.particle_radius and e.speed >= 0 and (e.rate is None or e.rate > 0)):
+            raise SpecError(f"{where}: emitter {i} needs size >= particle_radius, speed >= 0 and rate > 0 or null "
+                            f"(got size {e.size}, speed {e.speed}, rate {e.rate})")
+        if e.rate is None and e.speed == 0:
+            raise SpecError(f"{where}: emitter {i} has speed 0 and no rate: give it a rate (layers per second)")
+        if len(e.direction) != 3 or np.linalg.norm(e.direction) == 0:
+            raise SpecError(f"{where}: emitter {i} direction must be a non-zero 3-vector, got {e.direction}")
+        if e.stop is not None and e.stop <= e.start:
+            raise SpecError(f"{where}: emitter {i} stops at {e.stop} s, before it starts at {e.start} s")
+        if not fluid_domain.inside(np.asarray([e.position], dtype=np.float64) + np.asarray(spec.offset))[0]:
+            raise SpecError(f"{where}: emitter {i} at {e.position} lies outside the container")

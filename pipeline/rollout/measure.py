@@ -1,0 +1,74 @@
+"""Per-frame measures of a simulation, the same for the learned model and the ground truth.
+
+A particle has left once it is outside the domain (container, less obstacles) by more
+than one particle radius, or was removed; `leaving` is the share of all particles so
+far (initial and emitted) that are out at a frame, `left_total` the share that ever
+were. Energy is the mechanical energy per unit mass, 1/2 |v|^2 + g (y - the container's
+lowest point): without a source it can only fall. Density is eval's SPH estimate from
+the fluid particles (pipeline.evaluate.metrics), every `density_every` frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pipeline.evaluate import metrics
+from pipeline.model.integrate import GRAVITY
+from pipeline.rollout.simulate import Frame
+
+G = -GRAVITY[1]
+MM = 1000.0
+
+
+class Measures:
+    def __init__(self, domain, particle_radius: float, density_every: int = 1):
+        self.domain, self.radius, self.density_every = domain, particle_radius, density_every
+        self.ground = float(domain.bounds()[0][1])
+        self.ever_left: set[int] = set()
+        self.seen = 0
+        self.removed_so_far = 0
+        self.start = np.zeros((0, 3))  # frame-0 positions, indexed by id (ids 0..n-1 are frame 0's)
+        self.rows: list[dict] = []
+
+    def add(self, f: Frame) -> dict:
+        self.seen = max(self.seen, int(f.ids.max()) + 1 if len(f.ids) else self.seen)
+        self.removed_so_far += len(f.removed)
+        out = ~self.domain.inside(f.pos, margin=-self.radius) if len(f.pos) else np.zeros(0, bool)
+        newly = [i for i in [*f.ids[out].tolist(), *f.removed.tolist()] if i not in self.ever_left]
+        self.ever_left.update(newly)
+        speed = np.linalg.norm(f.vel, axis=1) if len(f.vel) else np.zeros(1)
+        row = {"frame": f.index, "time": f.time, "particles": len(f.ids), "emitted": f.emitted,
+               "removed": len(f.removed), "removed_total": self.removed_so_far,
+               "leaving": (int(out.sum()) + self.removed_so_far) / max(self.seen, 1),
+               "left_total": len(self.ever_left) / max(self.seen, 1),
+               "max_speed": float(speed.max()), "fastest": int(f.ids[speed.argmax()]) if len(f.ids) else -1,
+               "ke": float(0.5 * (speed.astype(np.float64) ** 2).mean()) if len(f.ids) else 0.0,
+               "energy": self._energy(f), "step_ms": 1000 * f.step_s, "newly_left": newly}
+        if f.index == 0:
+            self.start = f.pos.astype(np.float64)[np.argsort(f.ids)]
+        row |= self._drift(f)
+        if f.index % self.density_every == 0 and len(f.pos):
+            rel = metrics.relative_density(torch.from_numpy(np.ascontiguousarray(f.pos)), self.radius).numpy()
+            row |= {"compression_mean": metrics.compression(torch.from_numpy(rel)),
+                    "compression_max": float(max(rel.max() - 1, 0.0)), "densest": int(f.ids[rel.argmax()])}
+        self.rows.append(row)
+        return row
+
+    def _energy(self, f: Frame) -> float:
+        if not len(f.ids):
+            return 0.0
+        v = f.vel.astype(np.float64)
+        return float((0.5 * (v * v).sum(1) + G * (f.pos[:, 1].astype(np.float64) - self.ground)).mean())
+
+    def _drift(self, f: Frame) -> dict:
+        """Distance from the frame-0 position of the particles present then and now (mm)."""
+        known = f.ids < len(self.start)
+        if not known.any():
+            return {"drift_mm": 0.0, "drift_max_mm": 0.0, "drifted": -1}
+        d = np.linalg.norm(f.pos[known].astype(np.float64) - self.start[f.ids[known]], axis=1) * MM
+        return {"drift_mm": float(d.mean()), "drift_max_mm": float(d.max()), "drifted": int(f.ids[known][d.argmax()])}
+
+
+def csv_rows(rows: list[dict]) -> list[dict]:
+    """The rows without the per-frame id lists (for frames.csv)."""
+    return [{k: v for k, v in r.items() if k != "newly_left"} for r in rows]

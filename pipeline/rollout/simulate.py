@@ -1,0 +1,133 @@
+"""The learned simulator on any scene spec: the step of training and eval, plus emitters, removal and guards.
+
+Every frame: one `integrate.step` of the fluid particles present (dt = 1 / fps), a check
+that every position and velocity is finite (else NonFiniteState names the frame and the
+particles), the optional clamps, removal of the particles that left the domain (the
+reference's rule: below the container by more than 5 % of its height; or outside
+`domain_box`), then the particles the emitters add. Particles keep their id (initial
+order, then order of emission) through removals.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from pipeline.errors import NonFiniteState
+from pipeline.model.integrate import step
+from pipeline.rollout.emitters import Nozzles
+from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
+
+SHOWN_IDS = 10  # particle ids named in a message
+
+
+@dataclass
+class Guards:
+    """Clamps, off (None) by default: with them on a rollout no longer shows the model's own behaviour."""
+
+    max_speed: float | None = None  # m/s
+    max_correction: float | None = None  # m per step, the network's Δx
+
+
+@dataclass
+class Frame:
+    index: int
+    time: float
+    pos: np.ndarray  # [n, 3] float32
+    vel: np.ndarray
+    ids: np.ndarray  # [n] int64
+    emitted: int  # particles added at this frame
+    removed: np.ndarray  # ids removed at this frame
+    step_s: float  # wall time of the learned step that made this frame (0 for frame 0)
+
+
+def name_ids(ids) -> str:
+    ids = [int(i) for i in ids]
+    more = f" and {len(ids) - SHOWN_IDS} more" if len(ids) > SHOWN_IDS else ""
+    return ", ".join(map(str, ids[:SHOWN_IDS])) + more
+
+
+def _clamp_norm(x: torch.Tensor, limit: float) -> torch.Tensor:
+    norm = x.norm(dim=1, keepdim=True)
+    return x * torch.clamp(limit / norm.clamp_min(1e-30), max=1.0)
+
+
+class _ClampedCorrection(torch.nn.Module):
+    """The network with its correction Δx limited in length (the geometry is the network's own)."""
+
+    def __init__(self, net, limit: float):
+        super().__init__()
+        self.net, self.limit = net, limit
+        self.shape = net.shape
+
+    def geometry(self, pos, box):
+        return self.net.geometry(pos, box)
+
+    def forward(self, *args, **kwargs):
+        return _clamp_norm(self.net(*args, **kwargs), self.limit)
+
+
+class Rollout:
+    def __init__(self, net, spec: SceneSpec, device, guards: Guards = Guards(), domain_box=None):
+        self.spec, self.device, self.guards = spec, torch.device(device), guards
+        self.net = net if guards.max_correction is None else _ClampedCorrection(net, guards.max_correction)
+        self.domain = spec.domain()
+        points, normals = self.domain.boundary_particles(spec.particle_radius, spec.seed)
+        self.box = torch.from_numpy(points).to(self.device)
+        self.box_normals = torch.from_numpy(normals).to(self.device)
+        self.viscosity = (torch.tensor(viscosity_coefficient(asdict(spec)), device=self.device)
+                          if net.shape.use_viscosity else None)
+        self.dt = 1.0 / spec.fps
+        self.floor = self.domain.removal_floor()
+        self.domain_box = None if domain_box is None else np.asarray(domain_box, dtype=np.float64)
+        self.nozzles = Nozzles(spec.emitters, spec.particle_radius, spec.offset)
+
+    def _leaving(self, pos: np.ndarray) -> np.ndarray:
+        gone = pos[:, 1] < self.floor
+        if self.domain_box is not None:
+            gone |= (pos < self.domain_box[0]).any(1) | (pos > self.domain_box[1]).any(1)
+        return gone
+
+    def _check_finite(self, k: int, pos: torch.Tensor, vel: torch.Tensor, ids: np.ndarray) -> None:
+        bad = ~(torch.isfinite(pos).all(1) & torch.isfinite(vel).all(1))
+        if bool(bad.any()):
+            which = ids[bad.cpu().numpy()]
+            raise NonFiniteState(f"scene {self.spec.scene_id}: non-finite position or velocity at frame {k} "
+                                 f"(t = {k * self.dt:.3f} s) for {len(which)} of {len(ids)} particles: ids "
+                                 f"{name_ids(which)}", k, [int(i) for i in which])
+
+    @torch.no_grad()
+    def frames(self, steps: int | None = None) -> Iterator[Frame]:
+        """Frame 0 (the initial state and what the emitters add at t = 0), then one frame per step."""
+        steps = self.spec.num_frames - 1 if steps is None else steps
+        pos0, vel0 = self.spec.initial_state()
+        new_pos, new_vel = self.nozzles.due(0.0)
+        pos = torch.from_numpy(np.concatenate([pos0, new_pos]).astype(np.float32)).to(self.device)
+        vel = torch.from_numpy(np.concatenate([vel0, new_vel]).astype(np.float32)).to(self.device)
+        ids = np.arange(len(pos), dtype=np.int64)
+        next_id = len(ids)
+        yield Frame(0, 0.0, pos.cpu().numpy(), vel.cpu().numpy(), ids, len(new_pos), ids[:0], 0.0)
+        for k in range(1, steps + 1):
+            t0 = time.perf_counter()
+            if len(pos):
+                pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self.viscosity, dt=self.dt,
+                                   position_gradients=True)
+                if self.device.type == "cuda":
+                    torch.cuda.synchronize()
+            step_s = time.perf_counter() - t0
+            self._check_finite(k, pos, vel, ids)
+            if self.guards.max_speed is not None:
+                vel = _clamp_norm(vel, self.guards.max_speed)
+            p, v = pos.cpu().numpy(), vel.cpu().numpy()
+            gone = self._leaving(p)
+            removed = ids[gone]
+            new_pos, new_vel = self.nozzles.due(k * self.dt)
+            p, v = np.concatenate([p[~gone], new_pos]), np.concatenate([v[~gone], new_vel])
+            ids = np.concatenate([ids[~gone], np.arange(next_id, next_id + len(new_pos))])
+            next_id += len(new_pos)
+            if gone.any() or len(new_pos):
+                pos, vel = torch.from_numpy(p).to(self.device), torch.from_numpy(v).to(self.device)
+            yield Frame(k, k * self.dt, p, v, ids, len(new_pos), removed, step_s)
