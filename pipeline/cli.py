@@ -31,7 +31,9 @@ STAGES: dict[str, Stage] = {
     "eval": Stage("eval", "pipeline.evaluate.stage:run", "stage 5: Table 1/2 metrics, rollouts and timing for a trained model"),
     "report": Stage("report", "pipeline.report.stage:run",
                     "Table 1/2 (Markdown, LaTeX) from the evaluated runs; +sweep=accuracy_cost: error vs time per frame"),
-    "rollout": Stage("rollout", None, "roll the learned simulator out on a scene and export it", 7),
+    "rollout": Stage("rollout", "pipeline.rollout.stage:run",
+                     "the learned simulator on a scene (emitters, npz/PLY/VTK exports, render); "
+                     "+suite=stability: the hard cases, learned and DFSPH"),
     "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 7),
     "bench": Stage("bench", "pipeline.bench.stage:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
     "demo": Stage("demo", "pipeline.demo:run",

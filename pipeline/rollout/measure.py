@@ -14,7 +14,7 @@ import torch
 
 from pipeline.evaluate import metrics
 from pipeline.model.integrate import GRAVITY
-from pipeline.rollout.simulate import Frame
+from pipeline.rollout.simulate import SHOWN_IDS as SHOWN, Frame
 
 G = -GRAVITY[1]
 MM = 1000.0
@@ -72,3 +72,50 @@ class Measures:
 def csv_rows(rows: list[dict]) -> list[dict]:
     """The rows without the per-frame id lists (for frames.csv)."""
     return [{k: v for k, v in r.items() if k != "newly_left"} for r in rows]
+
+
+def speed_bound(spec) -> float:
+    """The fastest a particle can be with no energy source: its start (or nozzle) speed plus a fall from the
+    container's top to its bottom (m/s)."""
+    low, high = spec.domain().bounds()
+    _, vel = spec.initial_state()
+    start = max([float(np.linalg.norm(vel, axis=1).max()) if len(vel) else 0.0, *(e.speed for e in spec.emitters)])
+    return start + float(np.sqrt(2 * G * (high[1] - low[1])))
+
+
+def _peak(rows: list[dict], key: str) -> dict | None:
+    rows = [r for r in rows if key in r]
+    if not rows:
+        return None
+    best = max(rows, key=lambda r: r[key])
+    return {"value": best[key], "frame": best["frame"]}
+
+
+def summarize(rows: list[dict], nonfinite=None) -> dict:
+    """A rollout's figures: peaks with their frame (and particle), totals, and the first non-finite frame."""
+    e0 = rows[0]["energy"]
+    growth = [{"frame": r["frame"], "energy_growth": (r["energy"] - e0) / max(abs(e0), 1e-9)} for r in rows]
+    first_left = next((r for r in rows if r["newly_left"]), None)
+    speed = _peak(rows, "max_speed")
+    dense = _peak(rows, "compression_max")
+    drift = _peak(rows, "drift_mm")
+    steps = [r["step_ms"] for r in rows[1:]]
+    return {
+        "frames": rows[-1]["frame"], "particles_start": rows[0]["particles"],
+        "particles_max": max(r["particles"] for r in rows), "emitted": sum(r["emitted"] for r in rows),
+        "removed": rows[-1]["removed_total"],
+        "first_nonfinite": None if nonfinite is None else {"frame": nonfinite.frame,
+                                                          "particles": nonfinite.particles[:SHOWN],
+                                                          "count": len(nonfinite.particles)},
+        "leaving_frame": _peak(rows, "leaving"), "left_total": rows[-1]["left_total"],
+        "first_left": None if first_left is None else {"frame": first_left["frame"],
+                                                       "particles": first_left["newly_left"][:SHOWN],
+                                                       "count": len(first_left["newly_left"])},
+        "max_speed": speed and {**speed, "particle": rows[speed["frame"]]["fastest"]},
+        "ke": {"start": rows[0]["ke"], "end": rows[-1]["ke"], "max": max(r["ke"] for r in rows)},
+        "energy_growth": _peak(growth, "energy_growth"),
+        "compression_mean": _peak(rows, "compression_mean"),
+        "compression_max": dense and {**dense, "particle": rows[dense["frame"]]["densest"]},
+        "drift_mm": drift and {**drift, "particle": rows[drift["frame"]]["drifted"]},
+        "ms_per_frame": float(np.median(steps)) if steps else None,
+    }

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 
 SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
+# three unrelated ray directions: a point on a mesh's edge seen by one ray is not on an edge for the others
+VOTE_RAYS = ((1.0, 1e-4, 2e-4), (0.2113, 0.9258, -0.3133), (-0.6143, 0.3301, 0.7165))
 
 
 def _inside_unit(shape: str, p: np.ndarray) -> np.ndarray:
@@ -44,9 +46,9 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(verts), np.asarray(faces, dtype=np.int64)
 
 
-def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Ray parity along +x (a slightly tilted ray avoids edge-on hits)."""
-    d = np.array([1.0, 1e-4, 2e-4])
+def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, d=(1.0, 1e-4, 2e-4)) -> np.ndarray:
+    """Ray parity along d (by default +x, slightly tilted to avoid edge-on hits)."""
+    d = np.asarray(d, dtype=np.float64)
     tri = verts[faces]
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     h = np.cross(d, e2)
@@ -89,8 +91,9 @@ def distance_to_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, chunk:
 
 
 def inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """Inside a closed mesh at least `margin` from its surface (a negative margin: up to -margin outside)."""
-    inside = _inside_mesh(verts, faces, p)
+    """Inside a closed mesh (a majority of three rays' parities) at least `margin` from its surface (a
+    negative margin: up to -margin outside)."""
+    inside = sum(_inside_mesh(verts, faces, p, d) for d in VOTE_RAYS) >= 2
     if margin == 0:
         return inside
     near = np.zeros(len(p), dtype=bool)

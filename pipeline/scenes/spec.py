@@ -98,8 +98,9 @@ class SceneSpec:
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities of all fluid particles, bodies in order."""
         parts = self.body_particles()
-        pos = np.concatenate(parts)
-        vel = np.concatenate([np.tile(np.asarray(b.velocity), (len(p), 1)) for b, p in zip(self.bodies, parts)])
+        pos = np.concatenate([np.zeros((0, 3)), *parts])  # an emitter-only scene starts empty
+        vel = np.concatenate([np.zeros((0, 3)), *[np.tile(np.asarray(b.velocity), (len(p), 1))
+                                                   for b, p in zip(self.bodies, parts)]])
         return pos, vel
 
     def active_effects(self) -> dict[str, dict[str, Any]]:
@@ -180,8 +181,8 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         bad = [k for k, v in params.items() if k != "method" and not (isinstance(v, (int, float)) and v >= 0)]
         if bad:
             raise SpecError(f"{where}: {name} parameters {bad} must be numbers >= 0")
-    if not spec.bodies:
-        raise SpecError(f"{where}: no fluid bodies")
+    if not (spec.bodies or spec.emitters):
+        raise SpecError(f"{where}: no fluid bodies and no emitters")
     for i, body in enumerate(spec.bodies):
         if body.shape not in shapes.SHAPES and not Path(body.shape).is_file():
             raise SpecError(f"{where}: body {i} shape {body.shape!r} is neither a built-in shape "
@@ -197,10 +198,10 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         if outside and not spec.allow_outside:
             raise SpecError(f"{where}: body {i} does not fit: {outside} of its {len(p)} particles lie outside "
                             f"the container {spec.container!r} or inside an obstacle")
-    pos = np.concatenate(parts)
+    pos = np.concatenate([np.zeros((0, 3)), *parts])
     if len(pos) > max_particles:
         raise SpecError(f"{where}: {len(pos)} particles exceed the limit of {max_particles} (scene.max_particles)")
-    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(parts)])
+    owner = np.concatenate([np.zeros(0, int), *[np.full(len(p), i) for i, p in enumerate(parts)]])
     cell = np.floor(pos / (1.9 * r)).astype(np.int64)
     _, first_owner = np.unique(np.c_[cell, owner], axis=0, return_index=True)
     keys, counts = np.unique(cell[first_owner], axis=0, return_counts=True)

@@ -1,0 +1,211 @@
+"""`lfcc rollout +suite=stability`: named hard cases on the learned model and on the DFSPH ground truth.
+
+Each scene (a SceneSpec preset) runs on both simulators and is measured the same way
+(pipeline.rollout.measure); the suite's thresholds, each with its reason, turn the
+figures into pass or fail. The ground truth is one worker process per scene with the
+data set's solver settings (`lfcc groundtruth`'s worker, reused when a finished run
+has the same spec and settings); a scene the solver cannot take (emitters, obstacles,
+fewer than 8 particles) is marked learned-only, never dropped. Results: a table
+(Markdown, JSON) under <paths.rollouts>/<model>/<suite>/, printed and in MLflow, and one
+picture per failing case at the frame it failed, its culprits in red.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from pipeline import tables, tracking
+from pipeline.bench.timing import machine
+from pipeline.errors import StageFailed
+from pipeline.groundtruth.worker import unsupported
+from pipeline.paths import Paths, atomic_write_text
+from pipeline.report.sweep import simulate
+from pipeline.rollout.measure import Measures, speed_bound, summarize
+from pipeline.rollout.render import Renderer
+from pipeline.rollout.simulate import Frame, name_ids
+from pipeline.rollout.stage import load_scene, roll
+from pipeline.scenes.spec import SceneSpec
+
+HEADERS = ["scene", "simulator", "result", "frames", "particles", "first non-finite", "left (total %)",
+           "out (max %, frame)", "max speed m/s (frame)", "energy growth %", "compression mean / max %",
+           "drift mm", "ms/frame", "why"]
+
+
+def _ids_up_to(rows: list[dict], frame: int) -> list[int]:
+    return [i for r in rows[:frame + 1] for i in r["newly_left"]]
+
+
+def check(name: str, s: dict, rows: list[dict], thresholds: dict, at_rest: bool, bound: float,
+          emitters: bool) -> list[dict]:
+    """The failed checks of one run: each with its frame, the particles involved and a message."""
+    failures = []
+
+    def fail(check_name: str, frame: int, particles: list[int], text: str) -> None:
+        who = f"; particles {name_ids(particles)}" if particles else ""
+        failures.append({"check": check_name, "frame": int(frame), "particles": [int(p) for p in particles[:10]],
+                         "message": f"{text} at frame {frame}{who}"})
+
+    def limit(key: str) -> float | None:
+        return thresholds[key]["value"] if key in thresholds else None
+
+    if s["first_nonfinite"]:
+        fail("nonfinite", s["first_nonfinite"]["frame"], s["first_nonfinite"]["particles"], "non-finite state")
+    if (v := limit("left_total")) is not None and s["left_total"] > v:
+        frame = next(r["frame"] for r in rows if r["left_total"] > v)
+        fail("left_total", frame, _ids_up_to(rows, frame),
+             f"{100 * s['left_total']:.2f} % of the particles left the domain (limit {100 * v:.2f} %), past the limit")
+    if (v := limit("leaving_frame")) is not None and s["leaving_frame"]["value"] > v:
+        frame = s["leaving_frame"]["frame"]
+        fail("leaving_frame", frame, _ids_up_to(rows, frame),
+             f"{100 * s['leaving_frame']['value']:.2f} % of the particles out of the domain (limit {100 * v:.2f} %)")
+    if (v := limit("speed_factor")) is not None and s["max_speed"]["value"] > v * bound:
+        fail("speed_factor", s["max_speed"]["frame"], [s["max_speed"]["particle"]],
+             f"speed {s['max_speed']['value']:.2f} m/s > {v} x {bound:.2f} m/s (start speed plus a fall through "
+             f"the container)")
+    if (v := limit("energy_growth")) is not None and not emitters and s["energy_growth"]["value"] > v:
+        frame = s["energy_growth"]["frame"]
+        fail("energy_growth", frame, [rows[frame]["fastest"]],
+             f"mechanical energy grew {100 * s['energy_growth']['value']:.1f} % with no source (limit {100 * v:.1f} %)")
+    if (v := limit("compression_mean")) is not None and s["compression_mean"] and s["compression_mean"]["value"] > v:
+        frame = s["compression_mean"]["frame"]
+        fail("compression_mean", frame, [rows[frame]["densest"]],
+             f"mean compression {100 * s['compression_mean']['value']:.1f} % (limit {100 * v:.1f} %)")
+    if at_rest and (v := limit("rest_drift_mm")) is not None and s["drift_mm"]["value"] > v:
+        fail("rest_drift_mm", s["drift_mm"]["frame"], [s["drift_mm"]["particle"]],
+             f"fluid at rest drifted {s['drift_mm']['value']:.1f} mm on average (limit {v} mm)")
+    if at_rest and (v := limit("rest_speed")) is not None and s["max_speed"]["value"] > v:
+        fail("rest_speed", s["max_speed"]["frame"], [s["max_speed"]["particle"]],
+             f"fluid at rest reached {s['max_speed']['value']:.2f} m/s (limit {v} m/s)")
+    return failures
+
+
+def _capped(spec: SceneSpec, max_frames: int | None) -> SceneSpec:
+    if max_frames is None or spec.num_frames - 1 <= max_frames:
+        return spec
+    return dataclasses.replace(spec, duration=max_frames / spec.fps)
+
+
+def learned_side(net, spec: SceneSpec, device, rcfg, density_every: int) -> tuple[dict, list[dict], callable]:
+    """The learned rollout, every frame kept (a failing case is drawn at its frame; past a non-finite
+    state, at the last finite one)."""
+    result = roll(net, spec, device, rcfg, spec.num_frames - 1, keep=True, density_every=density_every)
+    return ({**result.summary, "wall_s": result.wall_s}, result.rows,
+            lambda k: result.frames[min(k, len(result.frames) - 1)])
+
+
+def groundtruth_side(cfg, spec: SceneSpec, density_every: int) -> tuple[dict, list[dict], callable]:
+    """The scene through the solver's worker (a finished run with the same spec and settings is reused)."""
+    reason = unsupported(spec)
+    if reason:
+        return {"status": "n/a", "reason": f"learned only: the solver cannot take {reason}"}, [], None
+    solver = OmegaConf.to_container(cfg.solver, resolve=True)
+    job = Paths.from_config(cfg.paths).groundtruth / f"suite-{cfg.rollout.suite.name}" / spec.scene_id
+    start = time.perf_counter()
+    result = simulate(job, spec, solver)
+    if result["status"] != "ok":
+        return {"status": "fail", "reason": f"solver: {result['error']} (log: {result.get('log')})"}, [], None
+    pos, vel = np.load(job / "positions.npy"), np.load(job / "velocities.npy")
+    ids = np.arange(pos.shape[1])
+    measures = Measures(spec.domain(), spec.particle_radius, density_every)
+    for k in range(len(pos)):
+        measures.add(Frame(k, k / spec.fps, pos[k], vel[k], ids, 0, ids[:0], 0.0))
+    summary = summarize(measures.rows) | {"ms_per_frame": 1000 * result["stepping_s"] / max(1, result["frames"] - 2),
+                                          "wall_s": time.perf_counter() - start, "solver_s": result["solver_s"]}
+    return summary, measures.rows, lambda k: (ids, pos[k], vel[k])
+
+
+def _row(name: str, simulator: str, c: dict) -> list:
+    if c["status"] == "n/a" or "frames" not in c:
+        return [name, simulator, c["status"], *[None] * (len(HEADERS) - 4), c["reason"]]
+
+    def peak(d, scale=100.0):
+        return "–" if not d else f"{d['value'] * scale:.2f} ({d['frame']})"
+
+    nonfinite = c["first_nonfinite"]["frame"] if c["first_nonfinite"] else "none"
+    comp = (f"{100 * c['compression_mean']['value']:.1f} / {100 * c['compression_max']['value']:.0f}"
+            if c["compression_mean"] else "–")
+    why = "; ".join(f["message"] for f in c["failures"])
+    return [name, simulator, c["status"], c["frames"], f"{c['particles_start']}-{c['particles_max']}", nonfinite,
+            f"{100 * c['left_total']:.2f}", peak(c["leaving_frame"]), peak(c["max_speed"], 1.0),
+            f"{100 * c['energy_growth']['value']:.1f}" if not c.get("emitters") else "n/a (emitter)", comp,
+            f"{c['drift_mm']['value']:.1f}", c["ms_per_frame"], why]
+
+
+def table(cases: list[dict], thresholds: dict, title: str) -> str:
+    rows = [_row(c["scene"], c["simulator"], c) for c in cases]
+    legend = "\n".join(f"- `{k}` = {t['value']}: {t['reason']}" for k, t in thresholds.items())
+    return (f"## Stability suite: {title}\n{tables.markdown(HEADERS, rows)}\n\nThresholds (a non-finite value always "
+            f"fails):\n{legend}\n")
+
+
+def _picture(renderer: Renderer, name: str, c: dict, frame_of, out: Path) -> Path | None:
+    """The failing case at the frame of its first failure, the particles named in red."""
+    if frame_of is None or not c.get("failures"):
+        return None
+    first = c["failures"][0]
+    ids, pos, vel = frame_of(first["frame"])
+    finite = np.isfinite(pos).all(1) & np.isfinite(vel).all(1)
+    highlight = np.isin(ids, first["particles"])[finite]
+    path = out / "png" / f"{name}-{c['simulator']}.png"
+    return renderer.png(path, pos[finite], vel[finite], f"{c['simulator']}: {first['check']} at frame "
+                        f"{first['frame']}", highlight)
+
+
+def run_suite(cfg, tm, source: str, device) -> Path:
+    rcfg, scfg = cfg.rollout, cfg.rollout.suite
+    thresholds = {k: {"value": float(t.value), "reason": t.reason} for k, t in scfg.thresholds.items()}
+    out = Paths.from_config(cfg.paths).rollouts / tm.label / scfg.name
+    net = tm.net.to(device)
+    cases, pictures, side_s = [], [], {s: 0.0 for s in scfg.simulators}
+    tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
+            "lfcc.suite": scfg.name, "lfcc.device": str(device)}
+    with tracking.stage_run(cfg, "stability", run_name=f"{scfg.name}-{tm.label}", parent_run_id=tm.run_id,
+                            tags=tags) as tr:
+        for name in tqdm(list(scfg.scenes), desc=scfg.name, unit="scene"):
+            spec = _capped(load_scene(name), scfg.max_frames)
+            bound = speed_bound(spec)
+            for simulator in scfg.simulators:
+                t0 = time.perf_counter()
+                if simulator == "learned":
+                    c, rows, frame_of = learned_side(net, spec, device, rcfg, scfg.density_every)
+                else:
+                    c, rows, frame_of = groundtruth_side(cfg, spec, scfg.density_every)
+                side_s[simulator] += time.perf_counter() - t0
+                c = {"scene": name, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound, **c}
+                if rows:
+                    c["failures"] = check(name, c, rows, thresholds, name in scfg.at_rest, bound, bool(spec.emitters))
+                    c["status"] = "fail" if c["failures"] else "pass"
+                else:
+                    c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"],
+                                                                      "frame": 0, "particles": []}]
+                who = tm.title if simulator == "learned" else "DFSPH ground truth"
+                renderer = Renderer(spec.domain().meshes(), spec.domain().bounds(), bound, f"{who}: {name}")
+                picture = _picture(renderer, name, c, frame_of, out)
+                if picture:
+                    pictures.append(picture)
+                cases.append(c)
+                tr.log_metrics({f"{name}.{simulator}.pass": float(c["status"] == "pass")})
+        text = table(cases, thresholds, f"{tm.title} and the DFSPH ground truth")
+        timing = {s: round(v, 1) for s, v in side_s.items()}
+        result = {"suite": scfg.name, "model": tm.label, "title": tm.title, "checkpoint": source,
+                  "machine": machine(), "device": str(device), "max_frames": scfg.max_frames,
+                  "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction},
+                  "thresholds": thresholds, "side_wall_s": timing, "cases": cases}
+        atomic_write_text(out / "stability.md", text)
+        atomic_write_text(out / "stability.json", json.dumps(result, indent=1, allow_nan=True))
+        for f in [out / "stability.md", out / "stability.json", *pictures]:
+            tr.log_artifact(f, scfg.name if f.suffix != ".png" else f"{scfg.name}/png")
+        tr.log_metrics({f"{s}_wall_s": v for s, v in side_s.items()})
+    print(text)
+    print(f"wall time: {', '.join(f'{s} {v:.0f} s' for s, v in timing.items())}; written: {out}/stability.md, "
+          f"stability.json{', png/' if pictures else ''}")
+    failed = [f"{c['scene']} ({c['simulator']})" for c in cases if c["status"] == "fail"]
+    if failed:
+        raise StageFailed(f"{len(failed)} of {len(cases)} cases failed: {', '.join(failed)} (see {out}/stability.md)")
+    return out

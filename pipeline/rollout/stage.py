@@ -1,0 +1,145 @@
+"""`lfcc rollout`: the learned simulator on one scene, measured, exported and rendered.
+
+rollout.scene is a SceneSpec JSON or a preset name (conf/rollout/scenes/); the model is
+rollout.checkpoint (model.checkpoint.load_model). Outputs go to
+<paths.rollouts>/<model label>/<scene id>/ (frames.csv, summary.json, the exports, png/,
+rollout.gif) and to an MLflow rollout run nested under the model's training run. With
+`+suite=...` the stage runs the stability suite instead (pipeline.rollout.stability).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline import tables, tracking
+from pipeline.bench.timing import machine
+from pipeline.errors import NonFiniteState, UserInputError
+from pipeline.model.checkpoint import load_model
+from pipeline.model.factory import torch_device
+from pipeline.paths import CONF_DIR, Paths, atomic_write_text
+from pipeline.rollout.export import Exporter
+from pipeline.rollout.measure import Measures, csv_rows, speed_bound, summarize
+from pipeline.rollout.render import Renderer, gif
+from pipeline.rollout.simulate import Guards, Rollout
+from pipeline.scenes.spec import SceneSpec, validate
+
+PRESETS = CONF_DIR / "rollout" / "scenes"
+CURVES = ("particles", "removed_total", "left_total", "max_speed", "ke", "energy")
+
+
+def scene_file(ref: str | None) -> Path:
+    """A SceneSpec path, or a preset's: rollout.scene=<name> reads conf/rollout/scenes/<name>.json."""
+    presets = sorted(p.stem for p in PRESETS.glob("*.json"))
+    if ref is None:
+        raise UserInputError(f"no scene: set rollout.scene to a SceneSpec JSON or a preset ({', '.join(presets)})")
+    path = Path(ref).expanduser()
+    if path.is_file():
+        return path
+    if (PRESETS / f"{ref}.json").is_file():
+        return PRESETS / f"{ref}.json"
+    raise UserInputError(f"rollout.scene={ref}: neither a file nor a preset; presets: {', '.join(presets)}")
+
+
+def load_scene(ref: str | None) -> SceneSpec:
+    spec = SceneSpec.load(scene_file(ref))
+    validate(spec)
+    return spec
+
+
+@dataclass
+class Result:
+    rows: list[dict]
+    summary: dict
+    error: NonFiniteState | None
+    frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (ids, pos, vel), kept
+    files: list[Path] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
+         keep: bool = False, density_every: int = 1) -> Result:
+    """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised."""
+    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction), rcfg.domain_box)
+    measures = Measures(sim.domain, spec.particle_radius, density_every)
+    exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
+    renderer = (Renderer(sim.domain.meshes(), sim.domain.bounds(), speed_bound(spec), title)
+                if out is not None and rcfg.render else None)
+    pngs, kept, error = [], [], None
+    start = time.perf_counter()
+    with tqdm(total=steps + 1, desc=spec.scene_id, unit="frame", leave=False) as bar:
+        try:
+            for f in sim.frames(steps):
+                measures.add(f)
+                if exporter:
+                    exporter.add(f)
+                if renderer and f.index % rcfg.render_every == 0:
+                    pngs.append(renderer.png(out / "png" / f"frame_{f.index:05d}.png", f.pos, f.vel,
+                                             f"frame {f.index}, t = {f.time:.2f} s, {len(f.ids)} particles"))
+                if keep:
+                    kept.append((f.ids, f.pos, f.vel))
+                bar.update(1)
+        except NonFiniteState as err:
+            error = err
+    files = exporter.close() if exporter else []
+    if pngs:
+        files.append(gif(pngs, out / "rollout.gif", rcfg.gif_fps))
+    return Result(measures.rows, summarize(measures.rows, error), error, kept, files, time.perf_counter() - start)
+
+
+def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
+    def peak(d, unit="", scale=1.0):
+        return "–" if not d else f"{tables.fmt(d['value'] * scale)}{unit} (frame {d['frame']})"
+
+    rows = [["frames", s["frames"]], ["particles (start, max)", f"{s['particles_start']}, {s['particles_max']}"],
+            ["emitted, removed", f"{s['emitted']}, {s['removed']}"],
+            ["first non-finite frame", s["first_nonfinite"]["frame"] if s["first_nonfinite"] else "none"],
+            ["left the domain (total)", f"{100 * s['left_total']:.2f} %"],
+            ["out of the domain (max per frame)", peak(s["leaving_frame"], " %", 100)],
+            ["max speed (m/s)", peak(s["max_speed"])], ["energy growth", peak(s["energy_growth"], " %", 100)],
+            ["compression mean (max)", peak(s["compression_mean"], " %", 100)],
+            ["drift (mm, mean over particles)", peak(s["drift_mm"])],
+            ["learned step (ms/frame)", tables.fmt(s["ms_per_frame"])]]
+    return f"{title} on {spec.scene_id}\n" + tables.markdown(["measure", "value"], rows)
+
+
+def rollout_one(cfg, tm, source: str, device) -> Path:
+    rcfg = cfg.rollout
+    spec = load_scene(rcfg.scene)
+    out = Paths.from_config(cfg.paths).rollouts / tm.label / spec.scene_id
+    steps = rcfg.frames or spec.num_frames - 1
+    tags = {"lfcc.model": tm.label, "lfcc.scene": spec.scene_id, "lfcc.model_run_id": tm.run_id or "",
+            "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
+    with tracking.stage_run(cfg, "rollout", run_name=f"rollout-{tm.label}-{spec.scene_id}",
+                            parent_run_id=tm.run_id, tags=tags) as tr:
+        result = roll(tm.net.to(device), spec, device, rcfg, steps, out, f"{tm.title} on {spec.scene_id}")
+        meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
+                "scene": spec.scene_id, "steps": steps, "wall_s": result.wall_s,
+                "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction}}
+        spec.save(out / "scene.json")
+        atomic_write_text(out / "frames.csv", tables.to_csv(csv_rows(result.rows)))
+        atomic_write_text(out / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))
+        for r in result.rows:
+            tr.log_metrics({k: r[k] for k in CURVES}, step=r["frame"])
+        for f in [out / "summary.json", out / "frames.csv", out / "scene.json", *result.files]:
+            tr.log_artifact(f, "rollout")
+    print(summary_text(spec, tm.title, result.summary))
+    print(f"\nwritten: {out}/ (frames.csv, summary.json{''.join(', ' + f.name for f in result.files)})")
+    if result.error is not None:
+        raise result.error
+    return out
+
+
+def run(cfg):
+    tm, source = load_model(cfg, cfg.rollout.checkpoint)
+    device = torch_device(cfg.train.device)
+    if cfg.rollout.suite is not None:
+        from pipeline.rollout import stability
+
+        return stability.run_suite(cfg, tm, source, device)
+    return rollout_one(cfg, tm, source, device)
