@@ -10,7 +10,7 @@ from pipeline.paths import CONF_DIR
 
 config.register()
 PRIMARY = sorted({s.config for s in STAGES.values()})
-GROUPS = sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ("experiment", "sweep"))
+GROUPS = sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ("experiment", "sweep", "suite"))
 
 
 def composed(name, overrides=()):
@@ -97,3 +97,19 @@ def test_demo_trains_the_default_model_and_the_three_ablations():
     assert composed("demo").experiments == ["default", "ablation_no_window", "ablation_no_interpolation",
                                             "ablation_naive_loss"]
     assert composed("demo", ["+experiment=ablation_no_window"]).train.iterations == 300  # demo's train preset kept
+
+
+@pytest.mark.parametrize("suite", sorted(p.stem for p in (CONF_DIR / "suite").glob("*.yaml")))
+def test_every_suite_composes_and_gives_each_threshold_a_reason(suite):
+    cfg = config.validate(composed("rollout", [f"+suite={suite}"]))
+    assert cfg.rollout.suite.scenes and set(cfg.rollout.suite.at_rest) <= set(cfg.rollout.suite.scenes)
+    assert cfg.rollout.suite.thresholds and all(t.reason for t in cfg.rollout.suite.thresholds.values())
+
+
+def test_rollout_keys_are_checked():
+    with pytest.raises(config.ConfigError, match="rollout.export"):
+        config.validate(composed("rollout", ["rollout.export=[obj]"]))
+    with pytest.raises(config.ConfigError, match="rollout.domain_box"):
+        config.validate(composed("rollout", ["rollout.domain_box=[[0,0,0],[1,-1,1]]"]))
+    with pytest.raises(config.ConfigError, match="rollout.suite.thresholds"):
+        config.validate(composed("rollout", ["+suite=smoke", "+rollout.suite.thresholds.speed={value:1,reason:x}"]))

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from pipeline import tables, tracking
 from pipeline.bench.timing import machine
-from pipeline.errors import StageFailed
+from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.worker import unsupported
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report.sweep import simulate
@@ -41,7 +41,7 @@ def _ids_up_to(rows: list[dict], frame: int) -> list[int]:
     return [i for r in rows[:frame + 1] for i in r["newly_left"]]
 
 
-def check(name: str, s: dict, rows: list[dict], thresholds: dict, at_rest: bool, bound: float,
+def check(s: dict, rows: list[dict], thresholds: dict, at_rest: bool, bound: float,
           emitters: bool) -> list[dict]:
     """The failed checks of one run: each with its frame, the particles involved and a message."""
     failures = []
@@ -85,6 +85,16 @@ def check(name: str, s: dict, rows: list[dict], thresholds: dict, at_rest: bool,
     return failures
 
 
+def case_names(scenes: list[str]) -> dict[str, str]:
+    """{scene reference: its case name}: a preset's name, or a SceneSpec file's stem."""
+    names = {ref: Path(ref).stem for ref in scenes}
+    twice = sorted({n for n in names.values() if list(names.values()).count(n) > 1})
+    if twice:
+        raise UserInputError(f"rollout.suite.scenes names {', '.join(twice)} more than once (cases are named by "
+                             f"the file's stem)")
+    return names
+
+
 def _capped(spec: SceneSpec, max_frames: int | None) -> SceneSpec:
     if max_frames is None or spec.num_frames - 1 <= max_frames:
         return spec
@@ -99,13 +109,13 @@ def learned_side(net, spec: SceneSpec, device, rcfg, density_every: int) -> tupl
             lambda k: result.frames[min(k, len(result.frames) - 1)])
 
 
-def groundtruth_side(cfg, spec: SceneSpec, density_every: int) -> tuple[dict, list[dict], callable]:
+def groundtruth_side(cfg, name: str, spec: SceneSpec, density_every: int) -> tuple[dict, list[dict], callable]:
     """The scene through the solver's worker (a finished run with the same spec and settings is reused)."""
     reason = unsupported(spec)
     if reason:
         return {"status": "n/a", "reason": f"learned only: the solver cannot take {reason}"}, [], None
     solver = OmegaConf.to_container(cfg.solver, resolve=True)
-    job = Paths.from_config(cfg.paths).groundtruth / f"suite-{cfg.rollout.suite.name}" / spec.scene_id
+    job = Paths.from_config(cfg.paths).groundtruth / f"suite-{cfg.rollout.suite.name}" / name
     start = time.perf_counter()
     result = simulate(job, spec, solver)
     if result["status"] != "ok":
@@ -167,19 +177,20 @@ def run_suite(cfg, tm, source: str, device) -> Path:
             "lfcc.suite": scfg.name, "lfcc.device": str(device)}
     with tracking.stage_run(cfg, "stability", run_name=f"{scfg.name}-{tm.label}", parent_run_id=tm.run_id,
                             tags=tags) as tr:
-        for name in tqdm(list(scfg.scenes), desc=scfg.name, unit="scene"):
-            spec = _capped(load_scene(name), scfg.max_frames)
+        for ref, name in tqdm(case_names(scfg.scenes).items(), desc=scfg.name, unit="scene"):
+            spec = _capped(load_scene(ref), scfg.max_frames)
             bound = speed_bound(spec)
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
                 if simulator == "learned":
                     c, rows, frame_of = learned_side(net, spec, device, rcfg, scfg.density_every)
                 else:
-                    c, rows, frame_of = groundtruth_side(cfg, spec, scfg.density_every)
+                    c, rows, frame_of = groundtruth_side(cfg, name, spec, scfg.density_every)
                 side_s[simulator] += time.perf_counter() - t0
-                c = {"scene": name, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound, **c}
+                c = {"scene": name, "file": ref, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound, **c}
                 if rows:
-                    c["failures"] = check(name, c, rows, thresholds, name in scfg.at_rest, bound, bool(spec.emitters))
+                    c["failures"] = check(c, rows, thresholds, ref in scfg.at_rest or name in scfg.at_rest, bound,
+                                          bool(spec.emitters))
                     c["status"] = "fail" if c["failures"] else "pass"
                 else:
                     c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"],

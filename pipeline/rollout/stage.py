@@ -108,9 +108,8 @@ def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
     return f"{title} on {spec.scene_id}\n" + tables.markdown(["measure", "value"], rows)
 
 
-def rollout_one(cfg, tm, source: str, device) -> Path:
+def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
     rcfg = cfg.rollout
-    spec = load_scene(rcfg.scene)
     out = Paths.from_config(cfg.paths).rollouts / tm.label / spec.scene_id
     steps = rcfg.frames or spec.num_frames - 1
     tags = {"lfcc.model": tm.label, "lfcc.scene": spec.scene_id, "lfcc.model_run_id": tm.run_id or "",
@@ -136,10 +135,11 @@ def rollout_one(cfg, tm, source: str, device) -> Path:
 
 
 def run(cfg):
+    spec = None if cfg.rollout.suite is not None else load_scene(cfg.rollout.scene)  # the cheaper check first
     tm, source = load_model(cfg, cfg.rollout.checkpoint)
     device = torch_device(cfg.train.device)
-    if cfg.rollout.suite is not None:
+    if spec is None:
         from pipeline.rollout import stability
 
         return stability.run_suite(cfg, tm, source, device)
-    return rollout_one(cfg, tm, source, device)
+    return rollout_one(cfg, spec, tm, source, device)
