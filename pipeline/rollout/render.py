@@ -30,10 +30,25 @@ def sharp_edges(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return verts[drawn]
 
 
+def view_bounds(spec) -> tuple[np.ndarray, np.ndarray]:
+    """The container's box, from the removal floor (leaks show) up to a little above the fluid and nozzles."""
+    scene_domain = spec.domain()
+    low, high = (b.astype(np.float64) for b in scene_domain.bounds())
+    pos, _ = spec.initial_state()
+    tops = [*pos[:, 1], *(e.position[1] + spec.offset[1] for e in spec.emitters)]
+    low[1] = scene_domain.removal_floor()
+    high[1] = min(high[1], max(low[1] + 1.0, max(tops, default=high[1]) + 0.5))
+    return low, high
+
+
 class Renderer:
     def __init__(self, meshes: list[tuple[np.ndarray, np.ndarray]], bounds, speed_max: float, title: str):
-        self.edges = [sharp_edges(v, f) for v, f in meshes]
         self.low, self.high = (np.asarray(b, dtype=np.float64) for b in bounds)
+        self.edges = []
+        for v, f in meshes:  # cut at the top of the view: mplot3d does not clip
+            segments = sharp_edges(v, f)
+            segments[..., 1] = np.minimum(segments[..., 1], self.high[1])
+            self.edges.append(segments)
         self.speed_max, self.title = speed_max, title
 
     def png(self, path: Path, pos: np.ndarray, vel: np.ndarray, caption: str, highlight=None) -> Path:

@@ -27,7 +27,7 @@ from pipeline.groundtruth.worker import unsupported
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report.sweep import simulate
 from pipeline.rollout.measure import Measures, speed_bound, summarize
-from pipeline.rollout.render import Renderer
+from pipeline.rollout.render import Renderer, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
 from pipeline.rollout.stage import load_scene, roll
 from pipeline.scenes.spec import SceneSpec
@@ -154,17 +154,17 @@ def table(cases: list[dict], thresholds: dict, title: str) -> str:
             f"fails):\n{legend}\n")
 
 
-def _picture(renderer: Renderer, name: str, c: dict, frame_of, out: Path) -> Path | None:
-    """The failing case at the frame of its first failure, the particles named in red."""
-    if frame_of is None or not c.get("failures"):
+def _picture(spec: SceneSpec, title: str, c: dict, frame_of, out: Path) -> Path | None:
+    """A failing case at the frame of its first failure, the particles named there in red."""
+    if frame_of is None or not c["failures"]:
         return None
     first = c["failures"][0]
     ids, pos, vel = frame_of(first["frame"])
     finite = np.isfinite(pos).all(1) & np.isfinite(vel).all(1)
     highlight = np.isin(ids, first["particles"])[finite]
-    path = out / "png" / f"{name}-{c['simulator']}.png"
-    return renderer.png(path, pos[finite], vel[finite], f"{c['simulator']}: {first['check']} at frame "
-                        f"{first['frame']}", highlight)
+    renderer = Renderer(spec.domain().meshes(), view_bounds(spec), c["speed_bound"], title)
+    return renderer.png(out / "png" / f"{c['scene']}-{c['simulator']}.png", pos[finite], vel[finite],
+                        f"{c['simulator']}: {first['check']} at frame {first['frame']}", highlight)
 
 
 def run_suite(cfg, tm, source: str, device) -> Path:
@@ -196,8 +196,7 @@ def run_suite(cfg, tm, source: str, device) -> Path:
                     c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"],
                                                                       "frame": 0, "particles": []}]
                 who = tm.title if simulator == "learned" else "DFSPH ground truth"
-                renderer = Renderer(spec.domain().meshes(), spec.domain().bounds(), bound, f"{who}: {name}")
-                picture = _picture(renderer, name, c, frame_of, out)
+                picture = _picture(spec, f"{who}: {name}", c, frame_of, out)
                 if picture:
                     pictures.append(picture)
                 cases.append(c)

@@ -25,7 +25,7 @@ from pipeline.model.factory import torch_device
 from pipeline.paths import CONF_DIR, Paths, atomic_write_text
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures, csv_rows, speed_bound, summarize
-from pipeline.rollout.render import Renderer, gif
+from pipeline.rollout.render import Renderer, gif, view_bounds
 from pipeline.rollout.simulate import Guards, Rollout
 from pipeline.scenes.spec import SceneSpec, validate
 
@@ -68,7 +68,7 @@ def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None
     sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction), rcfg.domain_box)
     measures = Measures(sim.domain, spec.particle_radius, density_every)
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
-    renderer = (Renderer(sim.domain.meshes(), sim.domain.bounds(), speed_bound(spec), title)
+    renderer = (Renderer(sim.domain.meshes(), view_bounds(spec), speed_bound(spec), title)
                 if out is not None and rcfg.render else None)
     pngs, kept, error = [], [], None
     start = time.perf_counter()
