@@ -110,6 +110,10 @@ def test_rollout_keys_are_checked():
     with pytest.raises(config.ConfigError, match="rollout.export"):
         config.validate(composed("rollout", ["rollout.export=[obj]"]))
     with pytest.raises(config.ConfigError, match="rollout.domain_box"):
-        config.validate(composed("rollout", ["rollout.domain_box=[[0,0,0],[1,-1,1]]"]))
+        config.validate(composed("rollout", ["rollout.domain_box=[[0.0,0.0,0.0],[1.0,-1.0,1.0]]"]))
     with pytest.raises(config.ConfigError, match="rollout.suite.thresholds"):
-        config.validate(composed("rollout", ["+suite=smoke", "+rollout.suite.thresholds.speed={value:1,reason:x}"]))
+        config.SuiteConfig(scenes=["rest_in_box"], thresholds={"speed": config.Threshold(1.0, "a misspelled check")})
+    with pytest.raises(config.ConfigError, match="rollout.suite.at_rest"):
+        config.validate(composed("rollout", ["+suite=smoke", "rollout.suite.at_rest=[thin_sheet]"]))
+    loose = config.validate(composed("rollout", ["+suite=smoke", "rollout.suite.thresholds.left_total.value=0.05"]))
+    assert loose.rollout.suite.thresholds["left_total"].value == 0.05
