@@ -200,8 +200,8 @@ def test_lfcc_rollout_runs_dlf_weights_like_the_model_they_came_from(tmp_path):
     spec = scene([cube(y=0.4, scale=0.2)], duration=0.1,
                  emitters=[Emitter("disc", 0.06, [0.3, 0.6, 0.0], [0, -1, 0], 1.0, rate=25.0)])
     spec.save(tmp_path / "scene.json")
-    r = run_lfcc("rollout", f"rollout.checkpoint=dlf:{tmp_path / 'weights.pt'}", f"rollout.scene={tmp_path / 'scene.json'}",
-                 "rollout.export=[npz]", "rollout.render=true", "rollout.render_every=2", root=tmp_path / "out")
+    r = run_lfcc("rollout", f"rollout.checkpoint=dlf:{tmp_path / 'weights.pt'}",
+                 f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true", "rollout.render_every=2", root=tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "out" / "rollouts" / "published-reference-weights" / "t"
     npz = np.load(out / "rollout.npz")

@@ -99,7 +99,7 @@ def summarize(rows: list[dict], nonfinite=None) -> dict:
     speed = _peak(rows, "max_speed")
     dense = _peak(rows, "compression_max")
     drift = _peak(rows, "drift_mm")
-    steps = [r["step_ms"] for r in rows[1:]]
+    steps = [r["step_ms"] for r, before in zip(rows[1:], rows) if before["particles"]]  # frames that stepped
     return {
         "frames": rows[-1]["frame"], "particles_start": rows[0]["particles"],
         "particles_max": max(r["particles"] for r in rows), "emitted": sum(r["emitted"] for r in rows),

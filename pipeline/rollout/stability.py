@@ -167,6 +167,28 @@ def _picture(spec: SceneSpec, title: str, c: dict, frame_of, out: Path) -> Path 
                         f"{c['simulator']}: {first['check']} at frame {first['frame']}", highlight)
 
 
+def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulator: str, thresholds: dict,
+             out: Path) -> tuple[dict, Path | None]:
+    """One scene on one simulator: its figures, pass / fail / n/a with the failures, and the failing picture."""
+    scfg = cfg.rollout.suite
+    if simulator == "learned":
+        c, rows, frame_of = learned_side(net, spec, device, cfg.rollout, scfg.density_every)
+    else:
+        c, rows, frame_of = groundtruth_side(cfg, name, spec, scfg.density_every)
+    bound = speed_bound(spec)
+    c = {"scene": name, "file": ref, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound,
+         **c}
+    if rows:
+        at_rest = ref in scfg.at_rest or name in scfg.at_rest
+        c["failures"] = check(c, rows, thresholds, at_rest, bound, bool(spec.emitters))
+        c["status"] = "fail" if c["failures"] else "pass"
+    else:  # the solver could not take the scene (n/a) or failed on it
+        c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"], "frame": 0,
+                                                          "particles": []}]
+    who = tm.title if simulator == "learned" else "DFSPH ground truth"
+    return c, _picture(spec, f"{who}: {name}", c, frame_of, out)
+
+
 def run_suite(cfg, tm, source: str, device) -> Path:
     rcfg, scfg = cfg.rollout, cfg.rollout.suite
     thresholds = {k: {"value": float(t.value), "reason": t.reason} for k, t in scfg.thresholds.items()}
@@ -179,27 +201,12 @@ def run_suite(cfg, tm, source: str, device) -> Path:
                             tags=tags) as tr:
         for ref, name in tqdm(case_names(scfg.scenes).items(), desc=scfg.name, unit="scene"):
             spec = _capped(load_scene(ref), scfg.max_frames)
-            bound = speed_bound(spec)
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
-                if simulator == "learned":
-                    c, rows, frame_of = learned_side(net, spec, device, rcfg, scfg.density_every)
-                else:
-                    c, rows, frame_of = groundtruth_side(cfg, name, spec, scfg.density_every)
+                c, picture = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)
                 side_s[simulator] += time.perf_counter() - t0
-                c = {"scene": name, "file": ref, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound, **c}
-                if rows:
-                    c["failures"] = check(c, rows, thresholds, ref in scfg.at_rest or name in scfg.at_rest, bound,
-                                          bool(spec.emitters))
-                    c["status"] = "fail" if c["failures"] else "pass"
-                else:
-                    c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"],
-                                                                      "frame": 0, "particles": []}]
-                who = tm.title if simulator == "learned" else "DFSPH ground truth"
-                picture = _picture(spec, f"{who}: {name}", c, frame_of, out)
-                if picture:
-                    pictures.append(picture)
                 cases.append(c)
+                pictures += [picture] if picture else []
                 tr.log_metrics({f"{name}.{simulator}.pass": float(c["status"] == "pass")})
         text = table(cases, thresholds, f"{tm.title} and the DFSPH ground truth")
         timing = {s: round(v, 1) for s, v in side_s.items()}
