@@ -245,3 +245,24 @@ def test_lfcc_rollout_names_a_missing_scene_and_the_presets(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "rollouts").exists()
     r = run_lfcc("rollout", "rollout.scene=rest_in_box", root=tmp_path)  # no model trained under this config
     assert r.returncode == 2 and "no checkpoint at" in r.stderr
+
+
+@pytest.mark.slow
+def test_a_trained_models_rollout_is_a_run_nested_under_its_training_run(evaluated):
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from test_train import checkpoint
+
+    out, store, _ = evaluated
+    run_id = torch.load(checkpoint(out), weights_only=True)["run_id"]
+    r = run_lfcc("rollout", f"rollout.checkpoint=runs:/{run_id}", "rollout.scene=particle_pair", "rollout.frames=3",
+                 "rollout.export=[ply]", root=out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert len(list((out / "rollouts" / "default" / "particle_pair" / "ply").glob("*.ply"))) == 4
+    mlflow.set_tracking_uri(f"sqlite:///{out / 'mlflow.db'}")
+    client = MlflowClient()
+    rollouts = client.search_runs([client.get_run(run_id).info.experiment_id], "tags.`lfcc.stage` = 'rollout'")
+    assert len(rollouts) == 1 and rollouts[0].data.tags["mlflow.parentRunId"] == run_id
+    logged = {a.path for a in client.list_artifacts(rollouts[0].info.run_id, "rollout")}
+    assert {"rollout/summary.json", "rollout/frames.csv"} <= logged
