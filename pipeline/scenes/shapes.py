@@ -18,6 +18,8 @@ SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
 ESTIMATE_SLACK = 1.5
 UNIT_VOLUME = {"cube": 1.0, "sphere": math.pi / 6, "torus": 2 * math.pi ** 2 * 0.4 * 0.2 ** 2,
                "cone": math.pi * 0.25 / 3, "cylinder": math.pi * 0.25}
+# three unrelated ray directions: a point on a mesh's edge seen by one ray is not on an edge for the others
+VOTE_RAYS = ((1.0, 1e-4, 2e-4), (0.2113, 0.9258, -0.3133), (-0.6143, 0.3301, 0.7165))
 
 
 def _inside_unit(shape: str, p: np.ndarray) -> np.ndarray:
@@ -83,9 +85,9 @@ def _check_closed(path: Path, faces: np.ndarray) -> None:
                         f"oriented mesh")
 
 
-def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Ray parity along +x (a slightly tilted ray avoids edge-on hits)."""
-    d = np.array([1.0, 1e-4, 2e-4])
+def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, d=(1.0, 1e-4, 2e-4)) -> np.ndarray:
+    """Ray parity along d (by default +x, slightly tilted to avoid edge-on hits)."""
+    d = np.asarray(d, dtype=np.float64)
     tri = verts[faces]
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     h = np.cross(d, e2)
@@ -101,6 +103,42 @@ def _inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray) -> np.ndar
         t = (q * e2[None]).sum(-1) / a
         hits[start:start + 2048] = ((u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)).sum(1)
     return hits % 2 == 1
+
+
+def distance_to_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    """Each point's distance to the mesh surface: to a face's plane where it projects inside the face,
+    else to the nearest edge (the closest point of a triangle is on one or the other)."""
+    tri = verts[faces]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    edges = [(a, b), (b, c), (c, a)]
+    out = np.empty(len(p))
+    for start in range(0, len(p), chunk):
+        q = p[start:start + chunk, None, :]
+        height = ((q - a) * n).sum(-1)
+        foot = q - height[..., None] * n
+        inside = np.ones(height.shape, dtype=bool)
+        best = np.full(height.shape, np.inf)
+        for e0, e1 in edges:
+            d = e1 - e0
+            inside &= (np.cross(d, foot - e0) * n).sum(-1) >= 0
+            t = np.clip(((q - e0) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0, 1)
+            best = np.minimum(best, np.linalg.norm(q - (e0 + t[..., None] * d), axis=-1))
+        out[start:start + chunk] = np.where(inside, np.abs(height), best).min(1)
+    return out
+
+
+def inside_mesh(verts: np.ndarray, faces: np.ndarray, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Inside a closed mesh (a majority of three rays' parities) at least `margin` from its surface (a
+    negative margin: up to -margin outside)."""
+    inside = sum(_inside_mesh(verts, faces, p, d) for d in VOTE_RAYS) >= 2
+    if margin == 0:
+        return inside
+    near = np.zeros(len(p), dtype=bool)
+    check = inside if margin > 0 else ~inside  # the distance is needed only where it can change the answer
+    near[check] = distance_to_mesh(verts, faces, p[check]) < abs(margin)
+    return inside & ~near if margin > 0 else inside | near
 
 
 def unit_extent(shape: str) -> float:
