@@ -200,6 +200,8 @@ class DatasetConfig:
     fps: int = 50
     store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
     interchange: str = "${paths.root}/interchange/${.name}"  # LagrangeBench-style HDF5 (data export / import)
+    export_pad: bool = False  # pad every trajectory of a split to one particle count (type -1)
+    export_walls: str = "all"  # all | reachable: only wall particles within a neighbour radius of the fluid
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)
@@ -216,6 +218,7 @@ class DatasetConfig:
         _positive("dataset.duration", self.duration)
         _positive("dataset.fps", self.fps)
         _positive("dataset.frames_per_chunk", self.frames_per_chunk)
+        _choice("dataset.export_walls", self.export_walls, ("all", "reachable"))
         _positive("dataset.workers", self.workers)
         _positive("dataset.parts", self.parts)
         if not 0 <= self.part < self.parts:

@@ -26,8 +26,10 @@ class Paths:
         return cls(**{k: Path(getattr(paths_cfg, k)).expanduser().absolute() for k in cls.__dataclass_fields__})
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write through a temporary file in the same folder and rename: readers never see half a file."""
+def atomic_write_text(path: Path, text: str, mode: int | None = None) -> None:
+    """Write through a temporary file in the same folder and rename: readers never see half a file.
+
+    The file is private (0600) unless `mode` says otherwise (0o644 for files meant to be shared)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -35,6 +37,8 @@ def atomic_write_text(path: Path, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        if mode is not None:
+            os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -42,11 +42,11 @@ def lr_factor(iteration: int, total: int, schedule: str) -> float:
 def sample_loss(model, s: dict, tcfg, viscosity) -> torch.Tensor:
     """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction."""
     kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
-    p1, v1, n1 = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], viscosity,
-                      position_gradients=tcfg.position_gradients)
+    constants = dict(dt=s["dt"], gravity=s["gravity"], position_gradients=tcfg.position_gradients)
+    p1, v1, n1 = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], viscosity, **constants)
     if not bool(torch.isfinite(p1).all()):  # a diverged step 1: report it as a non-finite loss
         return p1.new_tensor(float("nan"))
-    p2, _, n2 = step(model, p1, v1, s["box"], s["box_normals"], viscosity, position_gradients=tcfg.position_gradients)
+    p2, _, n2 = step(model, p1, v1, s["box"], s["box_normals"], viscosity, **constants)
     return 0.5 * position_loss(p1, s["pos1"], n1, **kw) + 0.5 * position_loss(p2, s["pos2"], n2, **kw)
 
 
@@ -107,8 +107,9 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
             break
         s = to_device(s, device)
         visc = s["viscosity"] if model.shape.use_viscosity else None
-        p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc)
-        p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc)
+        constants = dict(dt=s["dt"], gravity=s["gravity"])
+        p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc, **constants)
+        p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc, **constants)
         errs[0].append(mean_distance_mm(p1, s["pos1"]))
         errs[1].append(mean_distance_mm(p2, s["pos2"]))
     return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}

@@ -19,7 +19,7 @@ from pipeline.evaluate import metrics
 from pipeline.model.integrate import correct, predict, step
 from pipeline.scenes import containers
 from pipeline.scenes.spec import viscosity_coefficient
-from pipeline.store.zarr_store import Store
+from pipeline.store.zarr_store import Store, step_constants
 
 WARMUP = 2  # timed calls are preceded by this many untimed ones
 
@@ -32,8 +32,10 @@ class Scene:
     box: torch.Tensor  # boundary points [B, 3]
     box_normals: torch.Tensor
     viscosity: float
-    container: containers.Container
+    container: containers.Container | containers.WallBox
     particle_radius: float
+    dt: float  # the store's frame interval and gravity: what the step integrates with
+    gravity: tuple[float, ...]
 
     @property
     def num_frames(self) -> int:
@@ -45,11 +47,10 @@ class Scene:
 
 def load_scene(store: Store, scene_id: str, device) -> Scene:
     g = store.open_scene(scene_id)
-    spec = g.attrs["spec"]
-    return Scene(scene_id, g["positions"][...], g["velocities"][...],
-                 torch.from_numpy(g["boundary_points"][...]).to(device),
+    spec, box = g.attrs["spec"], g["boundary_points"][...]
+    return Scene(scene_id, g["positions"][...], g["velocities"][...], torch.from_numpy(box).to(device),
                  torch.from_numpy(g["boundary_normals"][...]).to(device), viscosity_coefficient(spec),
-                 containers.get(spec["container"]), float(spec["particle_radius"]))
+                 containers.for_scene(spec, box), float(spec["particle_radius"]), *step_constants(g.attrs, scene_id))
 
 
 def stride_frames(num_frames: int, stride: int) -> list[int]:
@@ -70,12 +71,13 @@ class Stepper:
         self.viscosity = (torch.tensor(scene.viscosity, device=device) if model.shape.use_viscosity else None)
 
     def __call__(self, pos, vel):
-        p, v, _ = step(self.model, pos, vel, self.scene.box, self.scene.box_normals, self.viscosity)
+        p, v, _ = step(self.model, pos, vel, self.scene.box, self.scene.box_normals, self.viscosity,
+                       dt=self.scene.dt, gravity=self.scene.gravity)
         return p, v
 
     def search(self, pos, vel):
         """The step's neighbour search alone: fluid-fluid and boundary-fluid at x*."""
-        pos_star, _ = predict(pos, vel)
+        pos_star, _ = predict(pos, vel, self.scene.dt, self.scene.gravity)
         return self.model.neighbor_search(pos_star, self.scene.box)
 
     def sync(self) -> None:
@@ -90,8 +92,8 @@ class GravityOnly(Stepper):
         self.scene, self.device = scene, device
 
     def __call__(self, pos, vel):
-        pos_star, _ = predict(pos, vel)
-        return correct(pos, pos_star, torch.zeros_like(pos_star))
+        pos_star, _ = predict(pos, vel, self.scene.dt, self.scene.gravity)
+        return correct(pos, pos_star, torch.zeros_like(pos_star), self.scene.dt)
 
 
 def _finite(*tensors: torch.Tensor) -> bool:

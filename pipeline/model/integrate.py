@@ -1,4 +1,7 @@
-"""The step of eqs. 10-14: midpoint prediction, network correction, velocity update."""
+"""The step of eqs. 10-14: midpoint prediction, network correction, velocity update.
+
+DT and GRAVITY are the paper's (50 Hz frames, g = 9.81 m/s^2 along -y); train and eval pass the
+data set's own frame interval and gravity (pipeline.store.zarr_store.step_constants)."""
 from __future__ import annotations
 
 import torch
@@ -21,9 +24,10 @@ def correct(pos: torch.Tensor, pos_star: torch.Tensor, delta: torch.Tensor, dt: 
     return new_pos, (new_pos - pos) / dt
 
 
-def step(net, pos, vel, box, box_normals, viscosity=None, dt: float = DT, position_gradients: bool = True):
+def step(net, pos, vel, box, box_normals, viscosity=None, dt: float = DT, gravity=GRAVITY,
+         position_gradients: bool = True):
     """One learned step; returns (x^{n+1}, v^{n+1}, fluid neighbour counts at x*)."""
-    pos_star, vel_star = predict(pos, vel, dt)
+    pos_star, vel_star = predict(pos, vel, dt, gravity)
     if not position_gradients:  # the reference's behaviour: no gradient through the convolution geometry
         pos_star_net = pos_star.detach()
     else:

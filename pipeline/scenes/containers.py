@@ -95,6 +95,27 @@ def fraction_outside(container: Container, points: np.ndarray, tolerance: float)
     return float((~container.inside(flat, margin=-tolerance)).mean()) if len(flat) else 0.0
 
 
+IMPORTED = "imported"  # the container of a scene imported from another project (lfcc data import)
+
+
+@dataclass(frozen=True)
+class WallBox:
+    """An imported scene's container: the axis-aligned box of its wall particles (no mesh is known)."""
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
+    name: str = IMPORTED
+
+    def inside(self, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        return ((p > np.asarray(self.low) + margin) & (p < np.asarray(self.high) - margin)).all(1)
+
+
+def for_scene(spec: dict, boundary_points: np.ndarray) -> Container | WallBox:
+    """A stored scene's container; an imported one's is the box its wall particles span."""
+    if spec["container"] == IMPORTED:
+        return WallBox(tuple(boundary_points.min(0).tolist()), tuple(boundary_points.max(0).tolist()))
+    return get(spec["container"])
+
+
 def get(name: str) -> Container:
     if name not in CONTAINERS:
         raise ValueError(f"unknown container {name!r}; choose one of: {', '.join(CONTAINERS)}")

@@ -3,7 +3,8 @@
 An IterableDataset, safe with DataLoader workers: each worker opens the store itself,
 takes every num_workers-th window, reads them in scene order (chunk-friendly) into a
 shuffle buffer, and yields from it at random. Samples are rotated about y by a
-random angle (positions, velocities, boundary points and normals alike).
+random angle (positions, velocities, boundary points, normals and gravity alike). Each sample
+carries its scene's frame interval `dt` and `gravity`, which the step integrates with.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 
 from pipeline.scenes.spec import viscosity_coefficient
-from pipeline.store.zarr_store import Store
+from pipeline.store.zarr_store import Store, step_constants
 
 
 @dataclass
@@ -56,23 +57,26 @@ class WindowDataset(torch.utils.data.IterableDataset):
     @functools.lru_cache(maxsize=8)
     def _scene(self, scene_id: str) -> dict:
         g = self._store.open_scene(scene_id)
+        dt, gravity = step_constants(g.attrs, scene_id)
         return {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
-                "viscosity": viscosity_coefficient(g.attrs["spec"])}
+                "viscosity": viscosity_coefficient(g.attrs["spec"]), "dt": dt,
+                "gravity": np.asarray(gravity, dtype=np.float32)}
 
     def sample(self, w: Window, rng: np.random.Generator | None = None) -> dict:
         s = self._scene(w.scene_id)
         frames = slice(w.frame, w.frame + self.window)
         pos = s["group"]["positions"][frames]
         vel = s["group"]["velocities"][frames]
-        box, normals = s["box"], s["normals"]
+        box, normals, gravity = s["box"], s["normals"], s["gravity"]
         if self.rotate and rng is not None:
             R = rotation_y(float(rng.uniform(0, 2 * math.pi)))
-            pos, vel, box, normals = pos @ R.T, vel @ R.T, box @ R.T, normals @ R.T
+            pos, vel, box, normals, gravity = pos @ R.T, vel @ R.T, box @ R.T, normals @ R.T, gravity @ R.T
         item = {f"pos{k}": torch.from_numpy(np.ascontiguousarray(pos[k])) for k in range(self.window)}
         item |= {f"vel{k}": torch.from_numpy(np.ascontiguousarray(vel[k])) for k in range(self.window)}
         item |= {"box": torch.from_numpy(np.ascontiguousarray(box)),
                  "box_normals": torch.from_numpy(np.ascontiguousarray(normals)),
                  "viscosity": torch.tensor(s["viscosity"], dtype=torch.float32),
+                 "dt": s["dt"], "gravity": torch.from_numpy(np.ascontiguousarray(gravity)),
                  "scene_id": w.scene_id, "frame": w.frame}
         return item
 

@@ -1,100 +1,326 @@
-"""Export and import LagrangeBench-style HDF5 (`lfcc data export` / `lfcc data import`).
+"""Export and import LagrangeBench HDF5 (`lfcc data export` / `lfcc data import`); docs/store-format.md.
 
-Layout, as LagrangeBench reads it: <dir>/{train,valid,test}.h5, one group per trajectory
-("00000", ...) with `position` [T, N, 3] (fluid then wall particles, walls repeated in
-every frame) and `particle_type` [N] (0 fluid, 1 solid wall), plus metadata.json.
-lfcc adds what that format lacks, so a round trip loses nothing: `lfcc_velocity`,
-`lfcc_density`, `lfcc_boundary_normals` datasets and the scene attributes as JSON.
-Only this module imports h5py.
+Layout, as LagrangeBench's H5Dataset and case setup read it: <dir>/{train,valid,test}.h5, one
+group per trajectory ("00000", ...) with `position` [T, N, 3] (fluid, then wall particles
+repeated in every frame, then any padding) and `particle_type` [N] (its NodeType: 0 fluid,
+1 wall, -1 padding), and metadata.json with every key its loader, case setup and metrics read.
+Positions are shifted by one common offset into [0, L) (its neighbour grid assumes so).
+lfcc adds what the format lacks, so a round trip loses nothing: `lfcc_position` and
+`lfcc_boundary_points` (unshifted: the shift rounds), `lfcc_velocity`, `lfcc_density`,
+`lfcc_boundary_normals` and the scene attributes as JSON. Only this module imports h5py.
 """
 from __future__ import annotations
 
 import json
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from pipeline.model.integrate import DT, GRAVITY
 from pipeline.paths import atomic_write_text
-from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
+from pipeline.scenes import containers
+from pipeline.scenes import spec as scene_spec
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, step_constants
 
-FLUID, WALL = 0, 1
+PAD, FLUID, WALL, MOVING_WALL = -1, 0, 1, 2  # LagrangeBench's NodeType values
 SPLITS = ("train", "valid", "test")
+SHARED = 0o644  # LagrangeBench users read the files
 
 
-def export_h5(store: Store, out_dir: Path) -> list[Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written, meta = [], {"case": "lfcc", "dim": 3, "solver": "DFSPH (SPlisHSPlasH)", "periodic_boundary_conditions":
-                         [False, False, False], "particle_types": {"fluid": FLUID, "solid_wall": WALL}}
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+class InterchangeError(StoreError):
+    """A data set that LagrangeBench or lfcc cannot represent; the message says what and how to fix it."""
+
+
+def connectivity_radius(dx: float) -> float:
+    """LagrangeBench's default_connectivity_radius: 1.45 dx to two significant digits, as its generator."""
+    return float(f"{1.45 * dx:.2g}")
+
+
+def displacement_moments(fluid: np.ndarray) -> np.ndarray:
+    """One trajectory's [4, 3] means of v, v^2, a, a^2 in per-frame displacement units (v = x[t+1] - x[t])."""
+    vel = np.diff(fluid.astype(np.float64), axis=0)
+    acc = np.diff(vel, axis=0)
+    return np.stack([vel.mean((0, 1)), (vel ** 2).mean((0, 1)), acc.mean((0, 1)), (acc ** 2).mean((0, 1))])
+
+
+def displacement_statistics(moments: list[np.ndarray]) -> dict[str, list[float]]:
+    """vel/acc mean and std as LagrangeBench's generator computes them: the mean over trajectories of
+    each trajectory's mean, and of each trajectory's mean squared deviation from that mean; 1 for stds < 1e-7."""
+    m = np.stack(moments)
+    vel_mean, acc_mean = m[:, 0].mean(0), m[:, 2].mean(0)
+    vel_var = (m[:, 1] - 2 * vel_mean * m[:, 0] + vel_mean ** 2).mean(0)
+    acc_var = (m[:, 3] - 2 * acc_mean * m[:, 2] + acc_mean ** 2).mean(0)
+    vel_std, acc_std = (np.where(np.sqrt(np.maximum(v, 0)) < 1e-7, 1.0, np.sqrt(np.maximum(v, 0)))
+                        for v in (vel_var, acc_var))
+    return {"vel_mean": vel_mean.tolist(), "vel_std": vel_std.tolist(), "acc_mean": acc_mean.tolist(),
+            "acc_std": acc_std.tolist()}
+
+
+def reachable(fluid: np.ndarray, walls: np.ndarray, radius: float) -> np.ndarray:
+    """Which wall particles lie within `radius` of the fluid in some frame (the band its neighbour lists see)."""
+    from scipy.spatial import cKDTree
+
+    distance, _ = cKDTree(fluid.reshape(-1, 3)).query(walls, distance_upper_bound=radius)
+    return np.isfinite(distance)
+
+
+def solver_substeps(attrs: dict, fps: float) -> tuple[float, int]:
+    """LagrangeBench's (dt, write_every): the fixed solver step and steps per frame, else (1 / fps, 1)."""
+    solver = attrs.get("solver", {})
+    if solver.get("time_step") == "fixed":
+        per_frame = 1.0 / (fps * solver["dt"])
+        if abs(per_frame - round(per_frame)) < 1e-6:
+            return float(solver["dt"]), int(round(per_frame))
+    return 1.0 / fps, 1
+
+
+@dataclass
+class Summary:
+    """What export needs to know of one scene before writing it: its wall selection and extent."""
+    scene_id: str
+    split: str
+    frames: int
+    walls: np.ndarray  # bool [M]: the wall particles exported
+    low: np.ndarray
+    high: np.ndarray
+    count: int  # fluid + exported walls
+
+
+def _one(values: dict, what: str):
+    if len(set(values.values())) > 1:
+        shown = ", ".join(f"{sid}: {v}" for sid, v in list(values.items())[:4])
+        raise InterchangeError(f"LagrangeBench's metadata.json holds one {what}, but the scenes differ ({shown}): "
+                               "export a store whose scenes share it")
+    return next(iter(values.values()))
+
+
+def _summarise(store: Store, split: str, sid: str, radius: float, walls: str) -> Summary:
+    g = store.open_scene(sid)
+    fluid, box = g["positions"][...], g["boundary_points"][...]
+    if len(fluid) < 3:
+        raise InterchangeError(f"scene {sid} has {len(fluid)} frames; LagrangeBench needs at least 3")
+    keep = reachable(fluid, box, radius) if walls == "reachable" else np.ones(len(box), bool)
+    points = np.concatenate([fluid.reshape(-1, 3), box[keep]])
+    return Summary(sid, split, len(fluid), keep, points.min(0).astype(np.float64), points.max(0).astype(np.float64),
+                   fluid.shape[1] + int(keep.sum()))
+
+
+def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all") -> list[Path]:
+    """The store as a LagrangeBench data set in out_dir; `pad` pads every trajectory of a split to one
+    particle count, walls="reachable" keeps only the wall particles the fluid comes within a neighbour radius of."""
+    scenes = [(split, sid) for split in SPLITS for sid in store.scenes(split)]
+    if not scenes:
+        raise InterchangeError(f"{store.path} has no complete scenes to export")
+    attrs = {sid: dict(store.open_scene(sid).attrs) for _, sid in scenes}
+    fps = _one({sid: float(a["fps"]) for sid, a in attrs.items()}, "frame rate")
+    dx = 2 * _one({sid: float(a["spec"]["particle_radius"]) for sid, a in attrs.items()}, "particle radius")
+    gravity = _one({sid: step_constants(a, sid)[1] for sid, a in attrs.items()}, "gravity")
+    dt, write_every = _one({sid: solver_substeps(a, fps) for sid, a in attrs.items()}, "solver step")
+    radius = connectivity_radius(dx)
+    summaries = [_summarise(store, split, sid, radius, walls) for split, sid in scenes]
+    frames = {split: _one({s.scene_id: s.frames for s in summaries if s.split == split},
+                          f"{split} sequence length (LagrangeBench reads it from the first trajectory)")
+              for split in {s.split for s in summaries}}
+    # one shift for every trajectory: all particles at least one neighbour radius inside [0, L), so
+    # padding at the origin is never anyone's neighbour
+    low, high = np.min([s.low for s in summaries], 0), np.max([s.high for s in summaries], 0)
+    offset = radius - low
+    counts = {split: max(s.count for s in summaries if s.split == split) for split in frames}
+    meta = {"case": "LFCC", "solver": "DFSPH (SPlisHSPlasH)", "dim": 3, "dx": dx, "dt": dt,
+            "write_every": write_every, "t_end": (frames.get("train", max(frames.values())) - 1) / fps,
+            "g_ext_magnitude": float(np.linalg.norm(gravity)),
+            "periodic_boundary_conditions": [False, False, False],
+            "bounds": [[0.0, float(h + o + radius)] for h, o in zip(high, offset)],
+            "default_connectivity_radius": radius,
+            "num_particles_max": max(counts.values()),
+            **{f"sequence_length_{split}": frames[split] - 1 for split in ("train", "test") if split in frames},
+            **{f"num_trajs_{split}": sum(s.split == split for s in summaries) for split in SPLITS},
+            "particle_types": {"pad": PAD, "fluid": FLUID, "solid_wall": WALL},
+            "lfcc_offset": offset.tolist(), "lfcc_gravity": list(gravity), "lfcc_pad": pad, "lfcc_walls": walls}
+    written, moments = [], []
     for split in SPLITS:
-        scenes = store.scenes(split)
-        if not scenes:
+        mine = [s for s in summaries if s.split == split]
+        if not mine:
             continue
         path = out_dir / f"{split}.h5"
+        out_dir.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".h5.tmp")
         with h5py.File(tmp, "w") as f:
-            for k, sid in enumerate(scenes):
-                g = store.open_scene(sid)
-                pos, box = g["positions"][...], g["boundary_points"][...]
-                frames = pos.shape[0]
-                grp = f.create_group(f"{k:05d}")
-                grp.create_dataset("position", data=np.concatenate([pos, np.broadcast_to(box, (frames,) + box.shape)],
-                                                                   axis=1), compression="gzip")
-                grp.create_dataset("particle_type", data=np.r_[np.full(pos.shape[1], FLUID),
-                                                               np.full(len(box), WALL)].astype(np.int64))
-                grp.create_dataset("lfcc_velocity", data=g["velocities"][...], compression="gzip")
-                grp.create_dataset("lfcc_density", data=g["density"][...], compression="gzip")
-                grp.create_dataset("lfcc_boundary_normals", data=g["boundary_normals"][...])
-                grp.attrs["lfcc_scene_id"] = sid
-                grp.attrs["lfcc_attrs"] = json.dumps(dict(g.attrs))
-                lo, hi = np.minimum(lo, pos.min((0, 1))), np.maximum(hi, pos.max((0, 1)))
-                meta["dt"] = 1.0 / float(g.attrs.get("fps", 50))
-            meta[f"num_trajs_{split}"] = len(scenes)
+            for k, s in enumerate(mine):
+                moments.append(_write_trajectory(f.create_group(f"{k:05d}"), store, s, offset,
+                                                 counts[split] if pad else s.count))
+        tmp.chmod(SHARED)
         tmp.replace(path)
         written.append(path)
-    meta["bounds"] = [[float(a), float(b)] for a, b in zip(lo, hi)] if np.isfinite(lo).all() else None
-    atomic_write_text(out_dir / "metadata.json", json.dumps(meta, indent=1))
+    meta |= displacement_statistics(moments)
+    atomic_write_text(out_dir / "metadata.json", json.dumps(meta, indent=1), mode=SHARED)
     return written
 
 
-def import_h5(in_dir: Path, store: Store, frames_per_chunk: int) -> int:
-    """Every trajectory of <in_dir>/{train,valid,test}.h5 into the store; returns the count."""
-    meta = json.loads((in_dir / "metadata.json").read_text()) if (in_dir / "metadata.json").exists() else {}
-    dt = float(meta.get("dt", 0.02))
-    count = 0
-    for split in SPLITS:
-        path = in_dir / f"{split}.h5"
-        if not path.exists():
-            continue
+def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, count: int) -> np.ndarray:
+    """One scene as a trajectory group; returns its displacement moments, of the positions as written."""
+    g = store.open_scene(s.scene_id)
+    fluid, box = g["positions"][...], g["boundary_points"][...][s.walls]
+    frames, padding = len(fluid), count - s.count
+    shifted = np.concatenate([fluid + offset, np.broadcast_to(box + offset, (frames,) + box.shape),
+                              np.zeros((frames, padding, 3))], axis=1).astype(np.float32)
+    grp.create_dataset("position", data=shifted, compression="gzip")
+    grp.create_dataset("particle_type", data=np.r_[np.full(fluid.shape[1], FLUID), np.full(len(box), WALL),
+                                                   np.full(padding, PAD)].astype(np.int64))
+    grp.create_dataset("lfcc_position", data=fluid, compression="gzip")
+    grp.create_dataset("lfcc_velocity", data=g["velocities"][...], compression="gzip")
+    grp.create_dataset("lfcc_density", data=g["density"][...], compression="gzip")
+    grp.create_dataset("lfcc_boundary_points", data=box)
+    grp.create_dataset("lfcc_boundary_normals", data=g["boundary_normals"][...][s.walls])
+    grp.attrs["lfcc_scene_id"] = s.scene_id
+    grp.attrs["lfcc_attrs"] = json.dumps({k: v for k, v in g.attrs.items() if k != "checksums"})  # import redoes them
+    return displacement_moments(shifted[:, :fluid.shape[1]])
+
+
+def read_metadata(in_dir: Path) -> dict:
+    """metadata.json of a LagrangeBench data set, refused where lfcc cannot represent it."""
+    path = in_dir / "metadata.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise InterchangeError(f"{path}: cannot read the data set's metadata ({err}); "
+                               "a LagrangeBench data set has one beside its .h5 files") from None
+    missing = [k for k in ("dim", "dt", "dx") if k not in meta]
+    if missing:
+        raise InterchangeError(f"{path} lacks {', '.join(missing)}: lfcc needs them for the frame rate "
+                               "(dt * write_every) and the particle radius (dx / 2)")
+    if meta["dim"] != 3:
+        raise InterchangeError(f"{path}: a {meta['dim']}D data set; lfcc's network is 3D, import a 3D one")
+    if any(meta.get("periodic_boundary_conditions", [])):
+        raise InterchangeError(f"{path}: periodic boundaries {meta['periodic_boundary_conditions']} are not "
+                               "supported (lfcc's scenes are closed by wall particles): import a non-periodic "
+                               "data set")
+    return meta
+
+
+def frame_rate(meta: dict) -> float:
+    """Frames per second of a LagrangeBench data set: one frame every dt * write_every seconds."""
+    fps = 1.0 / (float(meta["dt"]) * int(meta.get("write_every", 1)))
+    return float(round(fps)) if abs(fps - round(fps)) < 1e-6 * fps else fps
+
+
+def data_set_gravity(meta: dict) -> tuple[float, ...]:
+    """lfcc's own vector, else LagrangeBench's g_ext_magnitude along -y (its convention)."""
+    if "lfcc_gravity" in meta:
+        return tuple(float(g) for g in meta["lfcc_gravity"])
+    if "g_ext_magnitude" in meta:
+        return (0.0, -float(meta["g_ext_magnitude"]), 0.0)
+    raise InterchangeError("metadata.json gives no gravity (g_ext_magnitude): the learned step needs it; "
+                           "add \"g_ext_magnitude\" (m/s^2 along -y) to the data set's metadata.json")
+
+
+def step_mismatch(fps: float, gravity: tuple[float, ...]) -> list[str]:
+    """How a data set differs from the frame rate and gravity the paper's network was designed for."""
+    found = []
+    if not math.isclose(fps, 1.0 / DT, rel_tol=1e-6):
+        found.append(f"frame rate {fps:g} Hz, not {1.0 / DT:g} Hz")
+    if not np.allclose(gravity, GRAVITY, atol=1e-6):
+        found.append(f"gravity {list(gravity)}, not {list(GRAVITY)}")
+    return found
+
+
+def _check_types(path: Path, name: str, types: np.ndarray) -> None:
+    moving = int((types == MOVING_WALL).sum())
+    if moving:
+        raise InterchangeError(f"{path.name}/{name}: {moving} moving-wall particles (type 2, e.g. a driven lid); "
+                               "lfcc's boundary is static, so this data set cannot be imported")
+    unknown = sorted(set(np.unique(types).tolist()) - {PAD, FLUID, WALL})
+    if unknown:
+        raise InterchangeError(f"{path.name}/{name}: particle types {unknown} (e.g. rigid bodies); lfcc imports "
+                               "fluid (0), static walls (1) and padding (-1) only")
+    for kind, what in ((FLUID, "fluid"), (WALL, "wall")):
+        if not (types == kind).any():
+            raise InterchangeError(f"{path.name}/{name}: no {what} particles (type {kind}); lfcc's scenes are fluid "
+                                   "in a container of static wall particles")
+
+
+def imported_spec(scene_id: str, split: str, meta: dict, fps: float, frames: int) -> dict:
+    """The minimal scene spec that train and eval read: radius dx / 2, container "imported", no known effects."""
+    return {"scene_id": scene_id, "split": split, "seed": None, "container": containers.IMPORTED, "bodies": [],
+            "particle_radius": float(meta["dx"]) / 2, "density": None, "duration": (frames - 1) / fps, "fps": fps,
+            "effects": {}, "format": scene_spec.FORMAT, "version": scene_spec.VERSION}
+
+
+FOREIGN_MISSING = ["density", "boundary_normals"]  # what LagrangeBench's format does not hold
+
+
+def _foreign_arrays(grp, meta: dict, fps: float) -> dict:
+    """A trajectory lfcc did not write: positions with any lfcc offset undone, backward-difference
+    velocities (frame 0 repeats frame 1), zero density and wall normals."""
+    types = grp["particle_type"][...]
+    position = grp["position"][...].astype(np.float64) - np.asarray(meta.get("lfcc_offset", [0.0, 0.0, 0.0]))
+    fluid = position[:, types == FLUID].astype(np.float32)
+    vel = np.zeros_like(fluid)
+    vel[1:] = (fluid[1:] - fluid[:-1]) * np.float32(fps)
+    vel[0] = vel[1]
+    box = position[0, types == WALL].astype(np.float32)
+    return {"positions": fluid, "velocities": vel, "density": np.zeros(fluid.shape[:2], np.float32),
+            "boundary_points": box, "boundary_normals": np.zeros_like(box)}
+
+
+def _lfcc_arrays(grp) -> dict:
+    return {"positions": grp["lfcc_position"][...], "velocities": grp["lfcc_velocity"][...],
+            "density": grp["lfcc_density"][...], "boundary_points": grp["lfcc_boundary_points"][...],
+            "boundary_normals": grp["lfcc_boundary_normals"][...]}
+
+
+@dataclass
+class Source:
+    """A LagrangeBench data set checked for import: its metadata, frame rate, gravity and files."""
+    path: Path
+    meta: dict
+    fps: float
+    gravity: tuple[float, ...]
+    files: list[tuple[str, Path]]  # (split, .h5 file)
+    mismatch: list[str]  # how it differs from the paper's step (step_mismatch)
+
+
+def inspect(in_dir: Path) -> Source:
+    """Check a data set before anything is written: a refused one leaves the store as it was."""
+    meta = read_metadata(in_dir)
+    fps, gravity = frame_rate(meta), data_set_gravity(meta)
+    files = [(split, in_dir / f"{split}.h5") for split in SPLITS if (in_dir / f"{split}.h5").exists()]
+    if not files:
+        raise InterchangeError(f"{in_dir} has none of {', '.join(s + '.h5' for s in SPLITS)}")
+    for _, path in files:
+        with h5py.File(path, "r") as f:
+            for name in f:
+                _check_types(path, name, f[name]["particle_type"][...])
+    return Source(in_dir, meta, fps, gravity, files, step_mismatch(fps, gravity))
+
+
+def import_h5(src: Source, store: Store, frames_per_chunk: int) -> int:
+    """Every trajectory of an inspected data set into the store; returns the count."""
+    meta, fps, gravity, mismatch, in_dir = src.meta, src.fps, src.gravity, src.mismatch, src.path
+    if mismatch:
+        print(f"lfcc data import: warning: {in_dir}: {'; '.join(mismatch)}. train and eval step with the data "
+              "set's own values (recorded as `step_mismatch`); pretrained weights expect the paper's", file=sys.stderr)
+    count, foreign = 0, 0
+    for split, path in src.files:
         with h5py.File(path, "r") as f:
             for name in sorted(f):
                 grp = f[name]
-                types = grp["particle_type"][...]
-                pos_all = grp["position"][...].astype(np.float32)
-                fluid = types == FLUID
-                pos, box = pos_all[:, fluid], pos_all[0, ~fluid]
-                arrays = {"positions": pos, "boundary_points": box}
-                if "lfcc_velocity" in grp:
-                    arrays["velocities"] = grp["lfcc_velocity"][...]
-                else:  # LagrangeBench stores positions only: backward differences
-                    vel = np.zeros_like(pos)
-                    vel[1:] = (pos[1:] - pos[:-1]) / dt
-                    vel[0] = vel[1] if len(pos) > 1 else 0
-                    arrays["velocities"] = vel
-                arrays["density"] = grp["lfcc_density"][...] if "lfcc_density" in grp else \
-                    np.zeros(pos.shape[:2], np.float32)
-                if "lfcc_boundary_normals" in grp:
-                    arrays["boundary_normals"] = grp["lfcc_boundary_normals"][...]
-                else:
-                    print(f"lfcc data import: {path.name}/{name} has no wall normals; they are stored as zeros",
-                          file=sys.stderr)
-                    arrays["boundary_normals"] = np.zeros_like(box)
-                attrs = json.loads(grp.attrs["lfcc_attrs"]) if "lfcc_attrs" in grp.attrs else {"fps": 1.0 / dt}
-                attrs.pop("checksums", None)
                 scene_id = str(grp.attrs.get("lfcc_scene_id", f"{in_dir.name}-{split}-{name}"))
+                if "lfcc_position" in grp and "lfcc_attrs" in grp.attrs:  # written by lfcc: restore it exactly
+                    arrays, attrs = _lfcc_arrays(grp), json.loads(grp.attrs["lfcc_attrs"])
+                else:
+                    arrays, foreign = _foreign_arrays(grp, meta, fps), foreign + 1
+                    attrs = {"spec": imported_spec(scene_id, split, meta, fps, len(arrays["positions"])),
+                             "fps": fps, "gravity": list(gravity), "effects": None, "missing": FOREIGN_MISSING,
+                             "step_mismatch": mismatch, "source": {"path": str(path.resolve()), "group": name}}
                 store.write_scene(scene_id, split, {k: arrays[k] for k in TRAJECTORIES + STATIC}, attrs,
                                   frames_per_chunk)
                 count += 1
+    if foreign:
+        print(f"lfcc data import: {foreign} trajectories hold no {' or '.join(FOREIGN_MISSING)} (not in "
+              "LagrangeBench's format): stored as zeros, listed in each scene's `missing` attribute", file=sys.stderr)
     return count

@@ -21,8 +21,9 @@ def write_job(store: Store, spec, job: Path, result: dict, frames_per_chunk: int
     """One finished ground-truth job (its .npy frames, spec and solver settings) into the store."""
     arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
     solver = json.loads((job / "solver.json").read_text())
-    attrs = {"spec": json.loads(spec.to_json()), "solver": solver,
-             "solver_scene": json.loads((job / "scene.json").read_text()),
+    solver_scene = json.loads((job / "scene.json").read_text())
+    attrs = {"spec": json.loads(spec.to_json()), "solver": solver, "solver_scene": solver_scene,
+             "gravity": solver_scene["Configuration"]["gravitation"],
              "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
              "solver_threads": solver["threads"], "fps": spec.fps}
     store.write_scene(spec.scene_id, spec.split, arrays, attrs, frames_per_chunk, {"job_key": result.get("job_key")})
@@ -70,7 +71,8 @@ def export(cfg) -> list[Path]:
     from pipeline.store import interchange
 
     with tracking.stage_run(cfg, "export") as tr:
-        files = interchange.export_h5(Store(cfg.dataset.store), Path(cfg.dataset.interchange))
+        files = interchange.export_h5(Store(cfg.dataset.store), Path(cfg.dataset.interchange),
+                                      pad=cfg.dataset.export_pad, walls=cfg.dataset.export_walls)
         tr.log_metrics({"files": len(files)})
     print(f"lfcc data export: {', '.join(map(str, files)) or 'nothing to export'}")
     return files
@@ -83,8 +85,9 @@ def import_(cfg) -> Store:
     if not src.is_dir():
         raise UserInputError(f"{src} does not exist: set dataset.interchange=<folder with train.h5 ...>")
     with tracking.stage_run(cfg, "import") as tr:
+        source = interchange.inspect(src)
         store = Store(cfg.dataset.store).create(cfg.dataset.name, cfg.dataset.version)
-        count = interchange.import_h5(src, store, cfg.dataset.frames_per_chunk)
+        count = interchange.import_h5(source, store, cfg.dataset.frames_per_chunk)
         tr.log_metrics({"scenes_imported": count})
     print(f"lfcc data import: {count} trajectories from {src} into {store.path}")
     return store

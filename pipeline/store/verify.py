@@ -4,9 +4,29 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.scenes import containers
-from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, checksum
+from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, checksum, step_constants
 
 MAX_OUTSIDE = 0.01  # fraction of particles allowed outside the container (solver leakage)
+SPEC_KEYS = ("container", "particle_radius", "duration", "fps")  # what train and eval read of a scene's spec
+
+
+def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str]:
+    """What train or eval would fail on: a missing spec or spec key, an unknown container, no fps or gravity."""
+    where = f"scene {scene_id}"
+    spec = attrs.get("spec")
+    if not isinstance(spec, dict):
+        return [f"{where}: no scene spec attribute, which train and eval read: re-import it with `lfcc data import`"]
+    problems = [f"{where}: its spec lacks {k!r}, which train and eval read" for k in SPEC_KEYS if k not in spec]
+    known = set(containers.CONTAINERS) | {containers.IMPORTED}
+    if "container" in spec and spec["container"] not in known:
+        problems.append(f"{where}: unknown container {spec['container']!r}")
+    try:
+        step_constants(attrs, scene_id)
+    except StoreError as err:
+        problems.append(str(err))
+    if frames < 3:
+        problems.append(f"{where}: {frames} frames; a training window needs 3")
+    return problems
 
 
 def verify_scene(store: Store, scene_id: str, entry: dict) -> list[str]:
@@ -31,17 +51,20 @@ def verify_scene(store: Store, scene_id: str, entry: dict) -> list[str]:
     if problems:
         return problems
     F, N = entry.get("frames"), entry.get("particles")
-    spec = attrs.get("spec", {})
     expected = {"positions": (F, N, 3), "velocities": (F, N, 3), "density": (F, N)}
     for name, shape in expected.items():
         if data[name].shape != shape:
             problems.append(f"{where}: {name} has shape {data[name].shape}, the manifest says {shape}")
-    if spec and F != int(round(spec["duration"] * spec["fps"])) + 1:
+    unreadable = unreadable_for_training(attrs, scene_id, data["positions"].shape[0])
+    if unreadable:
+        return problems + unreadable
+    spec = attrs["spec"]
+    if F != int(round(spec["duration"] * spec["fps"])) + 1:
         problems.append(f"{where}: {F} frames, but {spec['duration']} s at {spec['fps']} Hz needs "
                         f"{int(round(spec['duration'] * spec['fps'])) + 1}")
     if data["boundary_points"].shape != data["boundary_normals"].shape:
         problems.append(f"{where}: boundary points and normals differ in shape")
-    if spec:
+    if spec["container"] != containers.IMPORTED:  # an imported scene's walls are all lfcc knows of its container
         c = containers.get(spec["container"])
         r = spec["particle_radius"]
         out = (~c.inside(data["positions"].reshape(-1, 3), margin=-2 * r)).reshape(data["positions"].shape[:2])

@@ -7,7 +7,7 @@ Layout (docs/store-format.md):
     scenes/<scene_id>/             one group per complete scene
       positions, velocities [F, N, 3] float32; density [F, N] float32 (sharded over frames)
       boundary_points, boundary_normals [M, 3] float32
-      attrs: spec, solver, solver_scene, effects, stats, versions, seed, solver_threads, checksums
+      attrs: spec, solver, solver_scene, effects, stats, versions, seed, solver_threads, fps, gravity, checksums
     .staging/<scene_id>/           a scene being written; moved into scenes/ when complete
 
 A scene becomes visible only by the final rename, so a killed writer leaves at most a
@@ -37,6 +37,17 @@ SHARD_CHUNKS = 4  # chunks of frames per shard
 
 class StoreError(UserInputError):
     """A store that is missing, malformed or not what the caller asked for."""
+
+
+def step_constants(attrs, scene_id: str) -> tuple[float, tuple[float, ...]]:
+    """A scene's frame interval (1 / fps) and gravity vector, the constants the learned step integrates with.
+
+    Stores sharded before the `gravity` attribute existed have it in the solver scene they record."""
+    gravity = attrs.get("gravity") or attrs.get("solver_scene", {}).get("Configuration", {}).get("gravitation")
+    if not attrs.get("fps") or gravity is None:
+        raise StoreError(f"scene {scene_id} records no fps or gravity attribute, which train and eval step with: "
+                         "rebuild it with `lfcc shard` or re-import it with `lfcc data import`")
+    return 1.0 / float(attrs["fps"]), tuple(float(g) for g in gravity)
 
 
 def checksum(a: np.ndarray) -> str:
