@@ -68,6 +68,7 @@ def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
     ("solver.boundary=magic", "solver.boundary"),
     ("scene.bodies=[3,1]", "scene.bodies"),
     ("dataset.duration=-1", "dataset.duration"),
+    ("dataset.export_walls=some", "dataset.export_walls"),
     ("+model.colour=red", "model.colour"),
 ])
 def test_out_of_range_values_name_the_key(override, key):
