@@ -6,6 +6,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from conftest import run_lfcc
 from pipeline.evaluate import protocol
@@ -92,12 +93,14 @@ def test_bounds_hold_every_particle_and_counts_fit(exported, layout):
                 assert len(counts) == 1  # one particle count per split
             for grp in f.values():
                 pos, types = grp["position"][...], grp["particle_type"][...]
-                real = pos[:, types != -1]
-                assert (real >= bounds[:, 0]).all() and (real < bounds[:, 1]).all()
+                assert (pos >= bounds[:, 0]).all() and (pos < bounds[:, 1]).all()
                 assert (np.diff(types[types != -1]) >= 0).all()  # fluid, then walls
-                if (types == -1).any():  # padding: last, at the origin, no real particle within the radius
-                    assert (types[np.argmax(types == -1):] == -1).all() and (pos[:, types == -1] == 0).all()
-                    assert np.linalg.norm(real, axis=-1).min() > meta["default_connectivity_radius"]
+                if (types == -1).any():  # padding: last, static, and nobody's neighbour (pads included)
+                    assert (types[np.argmax(types == -1):] == -1).all()
+                    pads = pos[:, types == -1]
+                    assert (pads == pads[0]).all()
+                    nearest, _ = cKDTree(pos[-1]).query(pads[-1], k=2)
+                    assert nearest[:, 1].min() > meta["default_connectivity_radius"]
 
 
 def test_thinned_walls_are_the_band_the_fluid_reaches(tiny_data, exported):

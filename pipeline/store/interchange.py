@@ -79,6 +79,29 @@ def solver_substeps(attrs: dict, fps: float) -> tuple[float, int]:
 
 
 @dataclass
+class PadLattice:
+    """Where padding goes: layers of a lattice beyond the data in +x, `spacing` (two neighbour radii) apart,
+    so that no pad is anyone's neighbour and a cell list holds about one per cell."""
+    data_upper: np.ndarray  # the data's upper bounds
+    spacing: float
+
+    @property
+    def per_layer(self) -> tuple[int, int]:
+        return tuple(max(1, int(u // self.spacing)) for u in self.data_upper[1:])
+
+    def points(self, count: int) -> np.ndarray:
+        ny, nz = self.per_layer
+        k = np.arange(count)
+        return self.spacing * np.stack([self.data_upper[0] / self.spacing + 1 + k // (ny * nz),
+                                        0.5 + (k // nz) % ny, 0.5 + k % nz], 1)
+
+    def upper(self, most: int) -> np.ndarray:
+        """The bounds' upper corner with room for `most` pads."""
+        layers = -(-most // math.prod(self.per_layer))
+        return self.data_upper + [self.spacing * (layers + 1) if layers else 0.0, 0.0, 0.0]
+
+
+@dataclass
 class Summary:
     """What export needs to know of one scene before writing it: its wall selection and extent."""
     scene_id: str
@@ -125,16 +148,19 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
     frames = {split: _one({s.scene_id: s.frames for s in summaries if s.split == split},
                           f"{split} sequence length (LagrangeBench reads it from the first trajectory)")
               for split in {s.split for s in summaries}}
-    # one shift for every trajectory: all particles at least one neighbour radius inside [0, L), so
-    # padding at the origin is never anyone's neighbour
+    # one shift for every trajectory: all particles at least one neighbour radius inside [0, L)
     low, high = np.min([s.low for s in summaries], 0), np.max([s.high for s in summaries], 0)
     offset = radius - low
+    upper = high + offset + radius
     counts = {split: max(s.count for s in summaries if s.split == split) for split in frames}
+    lattice = PadLattice(upper, 2 * radius) if pad else None
+    if lattice:
+        upper = lattice.upper(max(counts[s.split] - s.count for s in summaries))
     meta = {"case": "LFCC", "solver": "DFSPH (SPlisHSPlasH)", "dim": 3, "dx": dx, "dt": dt,
             "write_every": write_every, "t_end": (frames.get("train", max(frames.values())) - 1) / fps,
             "g_ext_magnitude": float(np.linalg.norm(gravity)),
             "periodic_boundary_conditions": [False, False, False],
-            "bounds": [[0.0, float(h + o + radius)] for h, o in zip(high, offset)],
+            "bounds": [[0.0, float(u)] for u in upper],
             "default_connectivity_radius": radius,
             "num_particles_max": max(counts.values()),
             **{f"sequence_length_{split}": frames[split] - 1 for split in ("train", "test") if split in frames},
@@ -151,8 +177,8 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
         tmp = path.with_suffix(".h5.tmp")
         with h5py.File(tmp, "w") as f:
             for k, s in enumerate(mine):
-                moments.append(_write_trajectory(f.create_group(f"{k:05d}"), store, s, offset,
-                                                 counts[split] if pad else s.count))
+                pads = lattice.points(counts[split] - s.count) if lattice else np.zeros((0, 3))
+                moments.append(_write_trajectory(f.create_group(f"{k:05d}"), store, s, offset, pads))
         tmp.chmod(SHARED)
         tmp.replace(path)
         written.append(path)
@@ -161,13 +187,13 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
     return written
 
 
-def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, count: int) -> np.ndarray:
+def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, pads: np.ndarray) -> np.ndarray:
     """One scene as a trajectory group; returns its displacement moments, of the positions as written."""
     g = store.open_scene(s.scene_id)
     fluid, box = g["positions"][...], g["boundary_points"][...][s.walls]
-    frames, padding = len(fluid), count - s.count
+    frames, padding = len(fluid), len(pads)
     shifted = np.concatenate([fluid + offset, np.broadcast_to(box + offset, (frames,) + box.shape),
-                              np.zeros((frames, padding, 3))], axis=1).astype(np.float32)
+                              np.broadcast_to(pads, (frames,) + pads.shape)], axis=1).astype(np.float32)
     grp.create_dataset("position", data=shifted, compression="gzip")
     grp.create_dataset("particle_type", data=np.r_[np.full(fluid.shape[1], FLUID), np.full(len(box), WALL),
                                                    np.full(padding, PAD)].astype(np.int64))
