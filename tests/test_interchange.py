@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from conftest import run_lfcc
 from pipeline.evaluate import protocol
 from pipeline.store import interchange
+from pipeline.store.dataset import Window, WindowDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 
@@ -203,7 +204,9 @@ def test_import_of_a_lagrangebench_data_set(tmp_path, capsys):
     assert attrs["spec"]["container"] == "imported" and len(attrs["step_mismatch"]) == 2
     np.testing.assert_allclose(store.read(sid, "velocities"), np.broadcast_to(VELOCITY, (FRAMES, 60, 3)), atol=1e-5)
     assert store.read(sid, "boundary_points").shape == (len(lagrangebench_trajectory(0, False)[1]) - 60, 3)
-    # the step integrates with the data set's 20 Hz and zero gravity: the gravity-only baseline is exact here
+    # train and eval step with the data set's 20 Hz and zero gravity: the gravity-only baseline is exact here
+    window = WindowDataset(store.path, "train", shuffle_buffer=1).sample(Window(sid, 0), np.random.default_rng(0))
+    assert window["dt"] == 1 / 20 and window["gravity"].tolist() == [0, 0, 0]
     scene = protocol.load_scene(store, sid, "cpu")
     pos, vel = protocol.GravityOnly(scene, "cpu")(*scene.state(0, "cpu"))
     np.testing.assert_allclose(pos.numpy(), scene.positions[1], atol=1e-6)
