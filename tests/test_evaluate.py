@@ -10,7 +10,7 @@ from conftest import run_lfcc
 from pipeline.evaluate import metrics, protocol
 from pipeline.evaluate.stage import summarize
 from pipeline.model.cconv_net import CConvNet
-from pipeline.model.integrate import correct, predict
+from pipeline.model.integrate import DT, GRAVITY, correct, predict
 from pipeline.scenes import containers
 
 from test_train import checkpoint
@@ -44,7 +44,7 @@ def ballistic_scene(frames=12) -> protocol.Scene:
         vs.append(v)
     box = torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
     return protocol.Scene("s0", torch.stack(ps).numpy(), torch.stack(vs).numpy(), box, torch.ones_like(box), 0.0,
-                          containers.get("box"), R)
+                          containers.get("box"), R, DT, GRAVITY)
 
 
 def test_known_displacements_give_known_errors():
