@@ -200,7 +200,7 @@ class DatasetConfig:
     fps: int = 50
     store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
     interchange: str = "${paths.root}/interchange/${.name}"  # LagrangeBench-style HDF5 (data export / import)
-    export_pad: bool = False  # pad every trajectory of a split to one particle count (type -1)
+    export_pad: bool = False  # pad every trajectory to one particle count (type -1)
     export_walls: str = "all"  # all | reachable: only wall particles within a neighbour radius of the fluid
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)

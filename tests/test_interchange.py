@@ -91,7 +91,7 @@ def test_bounds_hold_every_particle_and_counts_fit(exported, layout):
             counts = {grp["position"].shape[1] for grp in f.values()}
             assert max(counts) <= meta["num_particles_max"]
             if layout[0]:
-                assert len(counts) == 1  # one particle count per split
+                assert counts == {meta["num_particles_max"]}  # one particle count in every split
             for grp in f.values():
                 pos, types = grp["position"][...], grp["particle_type"][...]
                 assert (pos >= bounds[:, 0]).all() and (pos < bounds[:, 1]).all()

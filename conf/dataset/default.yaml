@@ -9,7 +9,7 @@ duration: 3.0
 fps: 50
 store: ${paths.dataset}/${.name}-v${.version}.zarr
 interchange: ${paths.root}/interchange/${.name}
-export_pad: false  # data export: pad each split's trajectories to one particle count (type -1)
+export_pad: false  # data export: pad every trajectory to one particle count (type -1)
 export_walls: all  # data export: all | reachable (walls within a neighbour radius of the fluid)
 frames_per_chunk: 16
 viscosity_sweep: []

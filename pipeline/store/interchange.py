@@ -133,8 +133,9 @@ def _summarise(store: Store, split: str, sid: str, radius: float, walls: str) ->
 
 
 def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all") -> list[Path]:
-    """The store as a LagrangeBench data set in out_dir; `pad` pads every trajectory of a split to one
-    particle count, walls="reachable" keeps only the wall particles the fluid comes within a neighbour radius of."""
+    """The store as a LagrangeBench data set in out_dir; `pad` pads every trajectory to num_particles_max
+    (its trainer reuses the training split's neighbour list on the validation split), walls="reachable"
+    keeps only the wall particles the fluid comes within a neighbour radius of."""
     scenes = [(split, sid) for split in SPLITS for sid in store.scenes(split)]
     if not scenes:
         raise InterchangeError(f"{store.path} has no complete scenes to export")
@@ -152,17 +153,17 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
     low, high = np.min([s.low for s in summaries], 0), np.max([s.high for s in summaries], 0)
     offset = radius - low
     upper = high + offset + radius
-    counts = {split: max(s.count for s in summaries if s.split == split) for split in frames}
+    most = max(s.count for s in summaries)
     lattice = PadLattice(upper, 2 * radius) if pad else None
     if lattice:
-        upper = lattice.upper(max(counts[s.split] - s.count for s in summaries))
+        upper = lattice.upper(most - min(s.count for s in summaries))
     meta = {"case": "LFCC", "solver": "DFSPH (SPlisHSPlasH)", "dim": 3, "dx": dx, "dt": dt,
             "write_every": write_every, "t_end": (frames.get("train", max(frames.values())) - 1) / fps,
             "g_ext_magnitude": float(np.linalg.norm(gravity)),
             "periodic_boundary_conditions": [False, False, False],
             "bounds": [[0.0, float(u)] for u in upper],
             "default_connectivity_radius": radius,
-            "num_particles_max": max(counts.values()),
+            "num_particles_max": most,
             **{f"sequence_length_{split}": frames[split] - 1 for split in ("train", "test") if split in frames},
             **{f"num_trajs_{split}": sum(s.split == split for s in summaries) for split in SPLITS},
             "particle_types": {"pad": PAD, "fluid": FLUID, "solid_wall": WALL},
@@ -177,7 +178,7 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
         tmp = path.with_suffix(".h5.tmp")
         with h5py.File(tmp, "w") as f:
             for k, s in enumerate(mine):
-                pads = lattice.points(counts[split] - s.count) if lattice else np.zeros((0, 3))
+                pads = lattice.points(most - s.count) if lattice else np.zeros((0, 3))
                 moments.append(_write_trajectory(f.create_group(f"{k:05d}"), store, s, offset, pads))
         tmp.chmod(SHARED)
         tmp.replace(path)
