@@ -79,8 +79,10 @@ def _umask() -> int:
 _UMASK = _umask()
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write through a temporary file in the same folder and rename: readers never see half a file."""
+def atomic_write_text(path: Path, text: str, mode: int | None = None) -> None:
+    """Write through a temporary file in the same folder and rename: readers never see half a file.
+
+    The file gets the mode any new file gets (0644 under the usual umask) unless `mode` says otherwise."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -89,6 +91,8 @@ def atomic_write_text(path: Path, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        if mode is not None:
+            os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
