@@ -242,17 +242,28 @@ def _replace(grp, name, data) -> None:
     grp.create_dataset(name, data=data)
 
 
-IMPORT_CASES = {
-    "nan position": (lambda g: _replace(g, "position", np.where(np.arange(g["position"].shape[1])[None, :, None] == 0,
-                                                                 np.nan, g["position"][...])), "non-finite"),
+def _foreign(grp) -> None:
+    """Make an lfcc-written trajectory read as another project's (positions only)."""
+    for name in [n for n in grp if n.startswith("lfcc_")]:
+        del grp[name]
+    del grp.attrs["lfcc_attrs"]
+
+
+IMPORT_CASES = {  # the datasets import reads: lfcc's own (a round trip) or LagrangeBench's position
+    "nan position": (lambda g: _replace(g, "lfcc_position", np.where(
+        np.arange(g["lfcc_position"].shape[1])[None, :, None] == 0, np.nan, g["lfcc_position"][...])), "non-finite"),
     "inf velocity": (lambda g: _replace(g, "lfcc_velocity", g["lfcc_velocity"][...] * np.inf), "non-finite"),
-    "2-d positions": (lambda g: _replace(g, "position", g["position"][..., :2]), "position has shape"),
+    "2-d positions": (lambda g: _replace(g, "lfcc_position", g["lfcc_position"][..., :2]), "positions has shape"),
     "short density": (lambda g: _replace(g, "lfcc_density", g["lfcc_density"][1:]), "density has shape"),
     "no particle_type": (lambda g: g.__delitem__("particle_type"), "no dataset 'particle_type'"),
-    "unknown particle type": (lambda g: _replace(g, "particle_type", g["particle_type"][...] + 5), "particle_type"),
+    "unknown particle type": (lambda g: _replace(g, "particle_type", g["particle_type"][...] + 5), "particle type"),
     "huge claimed size": (lambda g: (g.__delitem__("lfcc_density"),
                                      g.create_dataset("lfcc_density", shape=(10**7, 10**6), dtype="f4",
                                                       chunks=(1, 1000))), "claims shape"),
+    "foreign nan position": (lambda g: (_foreign(g), _replace(g, "position", g["position"][...] * np.nan)),
+                             "non-finite"),
+    "foreign 2-d positions": (lambda g: (_foreign(g), _replace(g, "position", g["position"][..., :2])),
+                              "position has shape"),
 }
 
 
@@ -264,7 +275,7 @@ def test_import_rejects_bad_trajectories(tiny_data, tmp_path, case):
     _edit_trajectory(src / "train.h5", edit)
     target = Store(tmp_path / "imported.zarr").create("imported", 1)
     with pytest.raises(UserInputError, match=words) as err:
-        interchange.import_h5(src, target, 16)
+        interchange.import_h5(interchange.inspect(src), target, 16)
     assert "train.h5" in str(err.value) and "trajectory 00000" in str(err.value)
     assert target.scenes() == []
 
@@ -276,7 +287,7 @@ def test_import_rejects_a_bad_time_step(tiny_data, tmp_path, dt):
     meta = json.loads((src / "metadata.json").read_text())
     (src / "metadata.json").write_text(json.dumps({**meta, "dt": float(dt) if dt == "NaN" else dt}))
     with pytest.raises(UserInputError, match="dt="):
-        interchange.import_h5(src, Store(tmp_path / "imported.zarr").create("imported", 1), 16)
+        interchange.inspect(src)
 
 
 # ---- item 10: a user's mistakes give one clear line and a non-zero exit, never a traceback

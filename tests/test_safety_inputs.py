@@ -111,9 +111,10 @@ def test_hdf5_import_refuses_an_lfcc_scene_id_that_climbs_out(tmp_path, victim):
             [arrays["positions"], np.broadcast_to(arrays["boundary_points"], (3, 3, 3))], axis=1))
         grp.create_dataset("particle_type", data=np.r_[np.full(4, interchange.FLUID), np.full(3, interchange.WALL)])
         grp.attrs["lfcc_scene_id"] = ESCAPE
+    (h5 / "metadata.json").write_text(json.dumps({"dim": 3, "dt": 0.02, "dx": 0.05, "g_ext_magnitude": 9.81}))
     store = Store(tmp_path / "out" / "dataset" / "x.zarr").create("x", 1)
-    with pytest.raises(StoreError, match="train.h5/00000: scene id .*lfcc_scene_id.* not a safe name"):
-        interchange.import_h5(h5, store, 16)
+    with pytest.raises(StoreError, match="train.h5, trajectory 00000: scene id .*lfcc_scene_id.* not a safe name"):
+        interchange.import_h5(interchange.inspect(h5), store, 16)
     assert_intact(victim)
 
 

@@ -313,18 +313,18 @@ def step_mismatch(fps: float, gravity: tuple[float, ...]) -> list[str]:
     return found
 
 
-def _check_types(path: Path, name: str, types: np.ndarray) -> None:
+def _check_types(where: str, types: np.ndarray) -> None:
     moving = int((types == MOVING_WALL).sum())
     if moving:
-        raise InterchangeError(f"{path.name}/{name}: {moving} moving-wall particles (type 2, e.g. a driven lid); "
+        raise InterchangeError(f"{where}: {moving} moving-wall particles (type 2, e.g. a driven lid); "
                                "lfcc's boundary is static, so this data set cannot be imported")
     unknown = sorted(set(np.unique(types).tolist()) - {PAD, FLUID, WALL})
     if unknown:
-        raise InterchangeError(f"{path.name}/{name}: particle types {unknown} (e.g. rigid bodies); lfcc imports "
+        raise InterchangeError(f"{where}: particle types {unknown} (e.g. rigid bodies); lfcc imports "
                                "fluid (0), static walls (1) and padding (-1) only")
     for kind, what in ((FLUID, "fluid"), (WALL, "wall")):
         if not (types == kind).any():
-            raise InterchangeError(f"{path.name}/{name}: no {what} particles (type {kind}); lfcc's scenes are fluid "
+            raise InterchangeError(f"{where}: no {what} particles (type {kind}); lfcc's scenes are fluid "
                                    "in a container of static wall particles")
 
 
@@ -397,7 +397,8 @@ def inspect(in_dir: Path) -> Source:
             for name in f:
                 if not isinstance(f[name], h5py.Group):
                     raise InterchangeError(f"{path}, {name}: not a trajectory group (one group per trajectory)")
-                _check_types(path, name, read_dataset(f[name], "particle_type", f"{path}, trajectory {name}"))
+                where = f"{path}, trajectory {name}"
+                _check_types(where, read_dataset(f[name], "particle_type", where))
     return Source(in_dir, meta, fps, gravity, files, step_mismatch(fps, gravity))
 
 
