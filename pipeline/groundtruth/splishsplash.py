@@ -31,6 +31,9 @@ EFFECT_OBJECTS = {"viscosity": "getViscosityBase", "surface_tension": "getSurfac
                   "vorticity": "getVorticityBase", "drag": "getDragBase"}
 FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
+PAST_THE_END = 1e9  # a clock value past any stopAt
+FRAME_FIELDS = ("position", "velocity")  # what a stored frame holds
+TIME_STEP_KEY = "time step size"
 
 
 def import_solver():
@@ -205,14 +208,18 @@ class Simulation:
         order = np.argsort(self._buffer("id")[:n], kind="stable")
         return {k: self._buffer(k)[:n][order].copy() for k in ("position", "velocity", "density")}
 
-    def run(self, frame_times: np.ndarray, on_frame: Callable[[int, dict], None]) -> None:
-        """Calls on_frame(k, state) at every frame time (frame 0 before the first step)."""
-        on_frame(0, self.state())
-        nxt = 1
+    def run(self, frame_times: np.ndarray, on_frame: Callable[[int, dict], None], first: int = 0,
+            last: int | None = None) -> None:
+        """Calls on_frame(k, state) at every frame time from frame `first` (before its first step; the
+        solver's clock is set to it) to frame `last` (default: the last); runSimulation can be re-entered."""
+        last = len(frame_times) - 1 if last is None else last
+        self.tm.setTime(float(frame_times[first]))
+        on_frame(first, self.state())
+        nxt = first + 1
 
         def after_step():
             nonlocal nxt
-            if nxt >= len(frame_times):
+            if nxt > last:
                 return
             t = self.tm.getTime()
             if t >= frame_times[nxt] - TIME_TOLERANCE:
@@ -220,14 +227,37 @@ class Simulation:
                 on_frame(nxt, self.state())
                 nxt += 1
                 t = self.tm.getTime()
-            if nxt < len(frame_times):
+            if nxt > last:
+                self.tm.setTime(PAST_THE_END)  # runSimulation returns once the clock is past stopAt
+            else:
                 self._clip_step(frame_times[nxt] - t)
 
-        self._clip_step(frame_times[1] - self.tm.getTime() if len(frame_times) > 1 else 1.0)
-        self.base.setTimeStepCB(after_step)
-        self.base.runSimulation()
-        if nxt < len(frame_times):
-            raise RuntimeError(f"the solver stopped after {nxt} of {len(frame_times)} frames")
+        if nxt <= last:
+            self._clip_step(frame_times[nxt] - self.tm.getTime())
+            self.base.setTimeStepCB(after_step)
+            self.base.runSimulation()
+        if nxt <= last:
+            raise RuntimeError(f"the solver stopped after frame {nxt - 1} of {first}..{last}")
+
+    def solver_state(self) -> dict[str, np.ndarray]:
+        """What a restart needs beyond the frames: every field buffer other than position and velocity, in
+        the solver's own particle order ('id': z-sorted every 500 steps), and the current time step size.
+        Measured (docs/performance.md): the order and the warm starts of the iterative solvers ('p / rho^2',
+        'p_v / rho^2', Weiler 2018's 'velocity difference') set the restart error; with them it is ~1e-4 mm."""
+        n = self.fm.numActiveParticles()
+        names = [self.fm.getField(i).name for i in range(self.fm.numberOfFields())]
+        state = {k: self._buffer(k)[:n].copy() for k in names if k not in FRAME_FIELDS}
+        return state | {TIME_STEP_KEY: np.float64(self.tm.getTimeStepSize())}
+
+    def restore(self, pos: np.ndarray, vel: np.ndarray, solver_state: dict[str, np.ndarray] | None) -> None:
+        """A stored frame (positions and velocities sorted by id) with, if given, the solver state recorded
+        with it (solver_state()): the fields in their recorded particle order, then the frame in that order."""
+        for name, values in (solver_state or {}).items():
+            if name == TIME_STEP_KEY:
+                self.tm.setTimeStepSize(float(values))
+            else:
+                self._buffer(name)[:len(values)] = values
+        self.set_state(pos, vel)
 
     def _clip_step(self, remaining: float) -> None:
         """Make the next step end exactly at the next frame time, never past it."""

@@ -33,8 +33,10 @@ def job_dir(cfg, scene_id: str) -> Path:
     return Paths.from_config(cfg.paths).groundtruth / cfg.dataset.name / scene_id
 
 
-def job_key(spec: SceneSpec, solver: dict) -> str:
-    return hashlib.sha256((spec.to_json() + json.dumps(solver, sort_keys=True)).encode()).hexdigest()[:16]
+def job_key(spec: SceneSpec, solver: dict, task: dict | None = None) -> str:
+    """A run's identity: its spec, its solver settings and, when it has one, its task (worker.py)."""
+    text = spec.to_json() + json.dumps(solver, sort_keys=True) + (json.dumps(task, sort_keys=True) if task else "")
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def read_result(job: Path) -> dict | None:
@@ -50,11 +52,17 @@ def finished(job: Path, key: str) -> dict | None:
     return result if result and result.get("status") == "ok" and result.get("job_key") == key else None
 
 
-def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: float, bar: tqdm) -> dict:
-    """Run one scene's worker; returns its result (status ok or failed, with the log's tail)."""
+def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: float, bar: tqdm,
+               task: dict | None = None) -> dict:
+    """Run one scene's worker (with an optional task: worker.py); returns its result (status ok or failed,
+    with the log's tail)."""
     (job / "result.json").unlink(missing_ok=True)
     spec.save(job / "spec.json")
     atomic_write_text(job / "solver.json", json.dumps(solver, indent=1))
+    if task:
+        atomic_write_text(job / "task.json", json.dumps(task, indent=1))
+    else:
+        (job / "task.json").unlink(missing_ok=True)
     log_path = job / "solver.log"
     start = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.groundtruth.worker", str(job)], stdout=subprocess.PIPE,
