@@ -287,6 +287,7 @@ class EvalConfig:
     split: str = "test"
     init_stride: int = 5
     horizons: list[int] = field(default_factory=lambda: [1, 5, 10, 20, 50, 100])
+    restart_horizons: list[int] = field(default_factory=list)  # rollouts from the Table 1 starts: errors at f+h
     sequence_end_frames: int = 10
     timing_repeats: int = 5
     max_scenes: Optional[int] = None
@@ -343,6 +344,26 @@ class EvalStageConfig(TrainStageConfig):
 
 
 @dataclass
+class ScalingConfig:
+    """`report.sweep.scaling`: time per frame against fluid particle count, one cube of fluid in one container."""
+
+    particles: list[int] = field(default_factory=lambda: [1000, 4000, 16000, 32000])
+    container: str = "box"
+    frames: int = 6  # 50 Hz frames simulated per DFSPH run (the first, with the boundary map, not timed)
+    repeats: int = 2  # runs per size and setting: the time is their median
+    learned_threads: int = 2
+
+    def __post_init__(self) -> None:
+        _choice("report.sweep.scaling.container", self.container, CONTAINERS)
+        if len(self.particles) < 2 or min(self.particles) < 8:
+            raise ConfigError("report.sweep.scaling.particles must list at least two counts >= 8")
+        if self.frames < 3:
+            raise ConfigError(f"report.sweep.scaling.frames={self.frames} must be >= 3 (one untimed, two timed)")
+        _positive("report.sweep.scaling.repeats", self.repeats)
+        _positive("report.sweep.scaling.learned_threads", self.learned_threads)
+
+
+@dataclass
 class SweepConfig:
     """`lfcc report +sweep=accuracy_cost`: error against time per frame, learned models and DFSPH settings."""
 
@@ -357,12 +378,21 @@ class SweepConfig:
     reference: dict[str, Any] = field(default_factory=lambda: {"time_step": "fixed", "dt": 0.0005,
                                                                "max_error": 0.01, "max_error_v": 0.01})
     max_scenes: int = 1
+    particles: Optional[list[int]] = None  # [low, high]: only test scenes with that many fluid particles
+    init_stride: int = 5  # restarts from every init_stride-th reference frame (eval's Table 1 protocol)
+    horizons: list[int] = field(default_factory=lambda: [5, 10, 20])  # restart rollouts: errors at n+h
     repeats: int = 3  # DFSPH runs per setting and scene: the time is their median
     effects: bool = True
+    scaling: Optional[ScalingConfig] = None
 
     def __post_init__(self) -> None:
         _positive("report.sweep.max_scenes", self.max_scenes)
         _positive("report.sweep.repeats", self.repeats)
+        _positive("report.sweep.init_stride", self.init_stride)
+        if self.particles is not None:
+            _range("report.sweep.particles", self.particles, low=1)
+        if not self.horizons or min(self.horizons) < 1:
+            raise ConfigError(f"report.sweep.horizons={list(self.horizons)} must list frame counts >= 1")
         for label, changes in {"reference": self.reference, **self.solver}.items():
             unknown = set(changes) - set(SolverConfig.__dataclass_fields__)
             if unknown:

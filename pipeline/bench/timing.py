@@ -13,8 +13,8 @@ import torch
 from pipeline.paths import atomic_write_text
 
 
-def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
-    """Median wall time of fn() in ms after `warmup` calls; sync() (e.g. a CUDA synchronize) brackets each call."""
+def timings_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> list[float]:
+    """Wall times of fn() in ms after `warmup` calls; sync() (e.g. a CUDA synchronize) brackets each call."""
     sync = sync or (lambda: None)
     for _ in range(warmup):
         fn()
@@ -24,8 +24,13 @@ def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
         t0 = time.perf_counter()
         fn()
         sync()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return times
+
+
+def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
+    """Median of timings_ms."""
+    return statistics.median(timings_ms(fn, repeats, warmup, sync))
 
 
 def machine() -> dict:

@@ -8,13 +8,14 @@
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from pipeline.bench.timing import median_ms
+from pipeline.bench.timing import median_ms, timings_ms
 from pipeline.evaluate import metrics
 from pipeline.model.integrate import correct, predict, step
 from pipeline.scenes import containers
@@ -99,19 +100,25 @@ def _finite(*tensors: torch.Tensor) -> bool:
 
 
 @torch.no_grad()
-def two_step_errors(stepper: Stepper, frames: list[int]) -> list[dict]:
+def two_step_errors(stepper: Stepper, frames: list[int], horizons: list[int] = ()) -> list[dict]:
+    """From ground truth at each frame f: the errors of predictions f+1 and f+2 (n1_mm, n2_mm) and, rolling
+    on, of f+h for each further horizon h (h{h}_mm; None where f+h is past the sequence's end)."""
     scene, rows = stepper.scene, []
+    further = sorted(h for h in set(horizons) if h > 2)
     for f in frames:
         pos, vel = scene.state(f, stepper.device)
-        p1, v1 = stepper(pos, vel)
-        gt1, _ = scene.state(f + 1, stepper.device)
-        gt2, _ = scene.state(f + 2, stepper.device)
-        if not _finite(p1, v1):  # a diverged step: counted as nan, not stepped from
-            rows.append({"scene": scene.scene_id, "frame": f, "n1_mm": math.nan, "n2_mm": math.nan})
-            continue
-        p2, _ = stepper(p1, v1)
-        rows.append({"scene": scene.scene_id, "frame": f, "n1_mm": metrics.mean_distance_mm(p1, gt1),
-                     "n2_mm": metrics.mean_distance_mm(p2, gt2)})
+        row = {"scene": scene.scene_id, "frame": f}
+        last = min(max([2, *further]), scene.num_frames - 1 - f)
+        for k in range(1, last + 1):
+            pos, vel = stepper(pos, vel)
+            if not _finite(pos, vel):  # a diverged step: nan from here on, not stepped from
+                break
+            if k in (1, 2) or k in further:
+                row["n1_mm" if k == 1 else "n2_mm" if k == 2 else f"h{k}_mm"] = metrics.mean_distance_mm(
+                    pos, scene.state(f + k, stepper.device)[0])
+        rows.append({**row, "n1_mm": row.get("n1_mm", math.nan), "n2_mm": row.get("n2_mm", math.nan),
+                     **{f"h{h}_mm": row.get(f"h{h}_mm", math.nan) if f + h < scene.num_frames else None
+                        for h in further}})
     return rows
 
 
@@ -154,6 +161,7 @@ def rollout(stepper: Stepper, cloud_every: int, horizons: list[int]) -> tuple[li
 def timing(stepper: Stepper, frame: int, repeats: int) -> dict:
     """Median wall time of one frame's inference (search included) and of its neighbour search alone."""
     pos, vel = stepper.scene.state(frame, stepper.device)
-    return {"inference_ms": median_ms(lambda: stepper(pos, vel), repeats, WARMUP, stepper.sync),
+    step_ms = timings_ms(lambda: stepper(pos, vel), repeats, WARMUP, stepper.sync)
+    return {"inference_ms": statistics.median(step_ms), "inference_range_ms": [min(step_ms), max(step_ms)],
             "nns_ms": median_ms(lambda: stepper.search(pos, vel), repeats, WARMUP, stepper.sync),
             "particles": int(len(pos)), "frame": frame}

@@ -60,7 +60,7 @@ def evaluate_scene(model, store: Store, scene_id: str, ecfg, device) -> dict:
     return {"scene": scene_id, "frames": frames, "particles": int(scene.positions.shape[1]),
             "baseline": protocol.two_step_errors(baseline, stride),
             "baseline_end": protocol.two_step_errors(baseline, end),
-            "nstep": protocol.two_step_errors(stepper, stride), "end": protocol.two_step_errors(stepper, end),
+            "nstep": protocol.two_step_errors(stepper, stride, list(ecfg.restart_horizons)), "end": protocol.two_step_errors(stepper, end),
             "rollout": rows, "first_nonfinite": first_nonfinite,
             "rollout_step_ms": statistics.median(step_ms[1:] or step_ms),
             "timing": protocol.timing(stepper, frames // 2, ecfg.timing_repeats)}
@@ -96,6 +96,8 @@ def summarize(scenes: list[dict], horizons: list[int]) -> dict:
                "diverged_scenes": sum(s["first_nonfinite"] is not None for s in scenes),
                "first_nonfinite_frame": min((s["first_nonfinite"] for s in scenes if s["first_nonfinite"]),
                                             default=None)}
+    for key in sorted({k for r in nstep for k in r if k.startswith("h") and k.endswith("_mm")}):
+        summary[f"restart_{key}"] = _mean(r[key] for r in nstep if r[key] is not None)
     for h in horizons:
         for key in HORIZON_KEYS:
             values = [v for s in scenes if (v := _at_horizon(s, h, key)) is not None]

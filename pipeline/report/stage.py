@@ -42,10 +42,18 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
         files |= {f"{name}/{k}": v for k, v in rendered.items()}
         extra.append(sweep_dir / "accuracy_cost.png")
         sections += ["", f"## What accuracy costs in time (sweep {name})", "",
-                     "Error: mean particle distance to a tight-tolerance DFSPH run of the same test scenes over "
-                     "the whole sequence (learned models: a rollout from frame 0). Time: wall time per 50 Hz "
-                     "frame (DFSPH: time stepping with the solver's threads; learned: one inference step).", "",
+                     "Error: the paper's restart protocol for every point: from the reference's frame n (every "
+                     "init_stride-th frame) to n+1, n+2 and on to n+h, mean particle distance to a tight DFSPH "
+                     "reference of the same test scenes, mean ± std [10 %, 90 %] over starts and scenes (DFSPH "
+                     "settings restart from the reference's stored frame and solver state; floor rows: the "
+                     "reference against itself). Time: wall time per 50 Hz frame, median [range] over repeats "
+                     "(DFSPH: time stepping of free runs; learned: one inference step). The whole-sequence mean "
+                     "of a free run is chaos-dominated past ~25 frames: a secondary column only.", "",
                      rendered["accuracy_cost.md"], "", f"Plot: {sweep_dir / 'accuracy_cost.png'}"]
+        if "scaling.md" in rendered:
+            extra.append(sweep_dir / "scaling.png")
+            sections += ["", f"## How cost grows with particles (sweep {name})", "", rendered["scaling.md"], "",
+                         f"Plot: {sweep_dir / 'scaling.png'}"]
         if "effects.md" in rendered:
             sections += ["", f"## Ground truth: cost per effect (sweep {name})", "", rendered["effects.md"]]
     bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`

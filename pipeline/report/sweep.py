@@ -1,17 +1,27 @@
 """`lfcc report +sweep=...`: measure error against time per frame for learned models and DFSPH settings.
 
 All points are compared with one tight-tolerance DFSPH run of the same test scenes
-(report.sweep.reference), kept as a store of its own (<dataset>-reference):
-- a DFSPH setting re-simulates each scene; error = mean particle distance to the
-  reference over all frames, cost = solver wall time per frame (boundary map excluded);
-- a learned model is trained (`lfcc train`) and evaluated (`lfcc eval`) on the reference
-  store, each a run of its own; error = its rollout's mean distance over all frames,
-  cost = inference time per frame.
+(report.sweep.reference), kept as a store of its own (<dataset>-reference), by one protocol,
+the paper's Table 1 restarts: from the reference's frame n (every report.sweep.init_stride-th
+frame) predict n+1, n+2 and, rolling on, n+h for each of report.sweep.horizons; error = mean
+particle distance to the reference at that frame, averaged over starts and scenes (with its
+std and 10-90 % range):
+- a DFSPH setting is restarted from the reference's stored frame and solver state (particle
+  order and warm starts, worker.py), one worker process per start; its time per frame is the
+  median over repeated free runs of the whole sequence (boundary map excluded), whose
+  whole-sequence mean distance is kept as a secondary, chaos-dominated column;
+- a learned model is trained (`lfcc train`, unless it names eval.checkpoint, e.g. the published
+  dlf: weights) and evaluated by `lfcc eval` on the reference store with the same starts;
+  time = its inference time per frame;
+- the noise floor: the reference restarted from its own stored state, from its frames alone,
+  and with another thread count.
 Every simulation and training resumes: a rerun redoes only what is missing.
 """
 from __future__ import annotations
 
+import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -23,16 +33,17 @@ from tqdm import tqdm
 from pipeline.bench import groundtruth as effect_bench
 from pipeline.bench.timing import machine
 from pipeline.config import SolverConfig
+from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.stage import finished, job_key, run_worker
+from pipeline.model.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
 from pipeline.paths import Paths, atomic_write_text, model_dir
-from pipeline.report import accuracy_cost
+from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.stage import write_job
 from pipeline.store.zarr_store import Store
 
 LFCC = [sys.executable, "-m", "pipeline.cli"]
 SHARED_GROUPS = ("dataset", "paths", "tracking", "scene")  # the report's overrides its train/eval runs share
-HORIZON = 10  # the short-horizon error column: frame 10 (0.2 s), before a splash turns chaotic
 
 
 def shared_overrides() -> list[str]:
@@ -48,16 +59,16 @@ def shared_overrides() -> list[str]:
     return [*chosen, *keep]
 
 
-def simulate(job: Path, spec: SceneSpec, solver: dict) -> dict:
-    """One scene under one solver setting, reusing a finished run with the same spec and settings."""
-    key = job_key(spec, solver)
+def simulate(job: Path, spec: SceneSpec, solver: dict, task: dict | None = None) -> dict:
+    """One scene under one solver setting (and task), reusing a finished run with the same identity."""
+    key = job_key(spec, solver, task)
     done = finished(job, key)
     if done:
         return done
     job.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=spec.num_frames, desc=f"{job.parent.name}/{spec.scene_id}", unit="frame", leave=False)
+    bar = tqdm(total=spec.num_frames, desc=f"{job.parent.name}/{job.name}", unit="frame", leave=False)
     try:
-        return run_worker(job, spec, solver, key, solver["timeout_s"], bar)
+        return run_worker(job, spec, solver, key, solver["timeout_s"], bar, task)
     finally:
         bar.close()
 
@@ -67,29 +78,93 @@ def frame_errors_mm(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.linalg.norm(positions[1:].astype(np.float64) - reference[1:], axis=-1).mean(axis=1) * 1000
 
 
+def error_keys(horizons: list[int]) -> list[str]:
+    """The restart errors every point reports: n+1, n+2, then the further horizons."""
+    return ["n1_mm", "n2_mm", *(f"h{h}_mm" for h in sorted(set(horizons)) if h > 2)]
+
+
+def spread(values) -> dict:
+    """Mean, std and 10-90 % range of the finite values, with their count (and how many were not finite)."""
+    v = np.asarray([x for x in values if x is not None], dtype=np.float64)
+    ok = v[np.isfinite(v)]
+    if not len(ok):
+        return {"mean": math.nan, "std": math.nan, "p10": math.nan, "p90": math.nan, "count": 0,
+                "nonfinite": int(len(v))}
+    return {"mean": float(ok.mean()), "std": float(ok.std()), "p10": float(np.percentile(ok, 10)),
+            "p90": float(np.percentile(ok, 90)), "count": int(len(ok)), "nonfinite": int(len(v) - len(ok))}
+
+
+def restart_rows(label: str, solver: dict, specs: list[SceneSpec], jobs: Path, refs: dict[str, Path],
+                 starts: dict[str, list[int]], horizons: list[int], solver_state: bool) -> list[dict] | str:
+    """Per (scene, start) restart errors of one DFSPH setting against the reference, or why it failed."""
+    keys, rows = error_keys(horizons), []
+    reach = max([2, *horizons])
+    for spec in specs:
+        reference = np.load(refs[spec.scene_id] / "positions.npy", mmap_mode="r")
+        for n in starts[spec.scene_id]:
+            task = {"restart": {"source": str(refs[spec.scene_id]), "start": n, "frames": reach,
+                                "solver_state": solver_state}}
+            job = jobs / label / spec.scene_id / f"restart{n:05d}"
+            result = simulate(job, spec, solver, task)
+            if result["status"] != "ok":
+                return f"failed: restart at frame {n} of {spec.scene_id}: {result['error']}"
+            got = np.load(job / "positions.npy")
+            row = {"scene": spec.scene_id, "frame": n}
+            for key in keys:
+                k = 1 if key == "n1_mm" else 2 if key == "n2_mm" else int(key[1:-3])
+                row[key] = (float(np.linalg.norm(got[k].astype(np.float64) - reference[n + k], axis=1).mean() * 1000)
+                            if n + k <= result["last"] else None)
+            rows.append(row)
+    return rows
+
+
+def with_errors(point: dict, rows: list[dict], horizons: list[int]) -> dict:
+    """The point with the spread of each restart error over its (scene, start) rows."""
+    return point | {"status": "ok", "errors": {k: spread(r[k] for r in rows) for k in error_keys(horizons)},
+                    "starts": len(rows)}
+
+
 def _ms_per_frame(result: dict) -> float:
     return 1000 * result["stepping_s"] / max(1, result["frames"] - 2)
 
 
 def dfsph_point(label: str, solver: dict, specs: list[SceneSpec], jobs: Path, refs: dict[str, Path],
-                repeats: int) -> dict:
-    """Each scene simulated `repeats` times: errors from the first run, time the median over runs."""
+                starts: dict[str, list[int]], sw) -> dict:
+    """Restart errors, and the time per frame from `repeats` free runs of each scene (their median and range)."""
     point = {"kind": "dfsph", "label": label, "threads": solver["threads"], "solver": solver}
-    errors, f10, times, same = [], [], [], True
+    sequence, per_repeat, same = [], [], True
     for spec in specs:
-        runs = [jobs / label / spec.scene_id / f"run{r}" for r in range(repeats)]
+        runs = [jobs / label / spec.scene_id / f"run{r}" for r in range(sw.repeats)]
         results = [simulate(job, spec, solver) for job in runs]
         failed = [r for r in results if r["status"] != "ok"]
         if failed:
             return point | {"status": f"failed: {failed[0]['error']}"}
         first = np.load(runs[0] / "positions.npy")
-        per_frame = frame_errors_mm(first, np.load(refs[spec.scene_id] / "positions.npy"))
-        errors.append(per_frame.mean())
-        f10.append(per_frame[min(HORIZON, len(per_frame)) - 1])
-        times.append(float(np.median([_ms_per_frame(r) for r in results])))
+        sequence.append(frame_errors_mm(first, np.load(refs[spec.scene_id] / "positions.npy")).mean())
+        per_repeat.append([_ms_per_frame(r) for r in results])
         same = same and all(np.array_equal(first, np.load(job / "positions.npy")) for job in runs[1:])
-    return point | {"status": "ok", "error_mm": float(np.mean(errors)), "error_f10_mm": float(np.mean(f10)),
-                    "time_ms": float(np.mean(times)), "repeats": repeats, "bitwise_repeatable": same}
+    rows = restart_rows(label, solver, specs, jobs, refs, starts, list(sw.horizons), solver_state=True)
+    if isinstance(rows, str):
+        return point | {"status": rows}
+    times = np.asarray(per_repeat).mean(axis=0)  # each repeat's mean over scenes
+    return with_errors(point, rows, list(sw.horizons)) | {
+        "time_ms": float(np.median(times)), "time_range_ms": [float(times.min()), float(times.max())],
+        "sequence_mean_mm": float(np.mean(sequence)), "repeats": sw.repeats, "bitwise_repeatable": same}
+
+
+def floor_points(reference: dict, specs, jobs: Path, refs, starts, sw) -> list[dict]:
+    """What no simulator can beat: the reference restarted from its own stored state (with and without its
+    solver state) and restarted with another thread count."""
+    threads = 2 if reference["threads"] == 1 else 1
+    variants = [("reference restarted (frames + solver state)", reference, True),
+                ("reference restarted (frames only)", reference, False),
+                (f"reference on {threads} threads (frames + solver state)", {**reference, "threads": threads}, True)]
+    points = []
+    for label, solver, state in variants:
+        point = {"kind": "floor", "label": label, "threads": solver["threads"], "solver_state": state}
+        rows = restart_rows(f"floor-{len(points)}", solver, specs, jobs, refs, starts, list(sw.horizons), state)
+        points.append(point | {"status": rows} if isinstance(rows, str) else with_errors(point, rows, list(sw.horizons)))
+    return points
 
 
 def _lfcc(args: list[str], log: Path) -> int:
@@ -98,38 +173,60 @@ def _lfcc(args: list[str], log: Path) -> int:
         return subprocess.run([*LFCC, *args], stdout=f, stderr=subprocess.STDOUT).returncode
 
 
+def _nstep_rows(path: Path, keys: list[str]) -> list[dict]:
+    """eval's per-(scene, start) restart errors (nstep.csv rows of kind stride)."""
+    with open(path) as f:
+        rows = [r for r in csv.DictReader(f) if r["kind"] == "stride"]
+    return [{"scene": r["scene"], "frame": int(r["frame"]),
+             **{k: float(r[k]) if r.get(k) not in (None, "") else None for k in keys}} for r in rows]
+
+
 def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_store: Store, logs: Path) -> dict:
+    """A model trained by `lfcc train` (or given by eval.checkpoint=...) and scored by `lfcc eval`."""
     sw = cfg.report.sweep
     name = f"{sw.name}-{label}"
     point = {"kind": "learned", "label": label}
-    code = _lfcc(["train", *shared, *sw.train_overrides, *overrides, f"tracking.run_name={name}"],
-                 logs / f"{label}-train.log")
-    if code != 0:
-        return point | {"status": f"lfcc train exited {code} (log: {logs / f'{label}-train.log'})"}
-    checkpoint = model_dir(cfg, name) / "last.pt"
-    code = _lfcc(["eval", *shared, *overrides, f"tracking.run_name={name}", f"eval.checkpoint={checkpoint}",
-                  f"dataset.store={ref_store.path}", f"eval.split={cfg.report.split}",
-                  f"eval.max_scenes={sw.max_scenes}"], logs / f"{label}-eval.log")
+    given = [o.split("=", 1)[1] for o in overrides if o.startswith("eval.checkpoint=")]
+    if given:
+        checkpoint = given[0]
+    else:
+        code = _lfcc(["train", *shared, *sw.train_overrides, *overrides, f"tracking.run_name={name}"],
+                     logs / f"{label}-train.log")
+        if code != 0:
+            return point | {"status": f"lfcc train exited {code} (log: {logs / f'{label}-train.log'})"}
+        checkpoint = str(model_dir(cfg, name) / "last.pt")
+    code = _lfcc(["eval", *shared, *[o for o in overrides if not o.startswith("eval.checkpoint=")],
+                  f"tracking.run_name={name}", f"eval.checkpoint={checkpoint}", f"dataset.store={ref_store.path}",
+                  f"eval.split={cfg.report.split}", f"eval.max_scenes={sw.max_scenes}",
+                  f"eval.init_stride={sw.init_stride}", f"eval.restart_horizons=[{','.join(map(str, sw.horizons))}]"],
+                 logs / f"{label}-eval.log")
     if code != 0:
         return point | {"status": f"lfcc eval exited {code} (log: {logs / f'{label}-eval.log'})"}
-    result = json.loads((Paths.from_config(cfg.paths).eval / ref_store.label / name / cfg.report.split
-                         / "metrics.json").read_text())
+    model_label = PUBLISHED_LABEL if checkpoint.startswith(DLF_PREFIX) else name
+    out = Paths.from_config(cfg.paths).eval / ref_store.label / model_label / cfg.report.split
+    result = json.loads((out / "metrics.json").read_text())
     s, meta = result["summary"], result["meta"]
-    return point | {"status": "ok", "time_ms": s["inference_ms"], "error_mm": s["rollout_mean_mm"],
-                    "error_f10_mm": s.get(f"h{HORIZON}_error_mm"),
-                    "n1_mm": s["n1_mm"], "n2_mm": s["n2_mm"], "nns_ms": s["nns_ms"], "threads": meta["threads"],
-                    "device": meta["device"], "parameters": meta["parameters"]}
+    rows = _nstep_rows(out / "nstep.csv", error_keys(list(sw.horizons)))
+    timing = [p["timing"] for p in result["per_scene"]]
+    return with_errors(point, rows, list(sw.horizons)) | {
+        "time_ms": s["inference_ms"], "nns_ms": s["nns_ms"], "sequence_mean_mm": s["rollout_mean_mm"],
+        "time_range_ms": [min(t["inference_range_ms"][0] for t in timing), max(t["inference_range_ms"][1] for t in timing)],
+        "threads": meta["threads"], "device": meta["device"], "parameters": meta["parameters"],
+        "iterations": meta["iteration"], "title": meta.get("title"), "checkpoint": meta["checkpoint"],
+        "scenes": [p["scene"] for p in result["per_scene"]]}
 
 
-def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, jobs: Path) -> tuple[Store, dict]:
-    """The reference runs of the sweep's scenes as a store of their own, and each scene's job folder."""
+def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, jobs: Path,
+                    starts: dict[str, list[int]]) -> tuple[Store, dict]:
+    """The reference runs of the sweep's scenes (with their solver state at the starts) as a store of their
+    own, and each scene's job folder."""
     m = store.manifest()
     ref = Store(store.path.with_name(f"{m['dataset']}-v{m['dataset_version']}-reference.zarr"))
     ref.create(f"{m['dataset']}-reference", m["dataset_version"])
     refs = {}
     for spec in specs:
         job = jobs / "reference" / spec.scene_id
-        result = simulate(job, spec, solver)
+        result = simulate(job, spec, solver, {"record_state": starts[spec.scene_id]})
         if result["status"] != "ok":
             raise RuntimeError(f"the reference run of {spec.scene_id} failed: {result['error']} "
                                f"(log: {result.get('log')}); loosen report.sweep.reference")
@@ -141,59 +238,76 @@ def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, job
 
 
 def sweep_scenes(cfg, store: Store) -> tuple[list[SceneSpec], dict]:
-    """The sweep's scenes (the first report.sweep.max_scenes of the split) and the data set's solver settings."""
-    scene_ids = store.scenes(cfg.report.split)[:cfg.report.sweep.max_scenes]
+    """The sweep's scenes (the first report.sweep.max_scenes of the split whose particle count is in
+    report.sweep.particles) and the data set's solver settings."""
+    sw = cfg.report.sweep
+    manifest = store.manifest()["scenes"]
+    low, high = sw.particles or (0, math.inf)
+    split = store.scenes(cfg.report.split)
+    scene_ids = [s for s in split if low <= manifest[s]["particles"] <= high][:sw.max_scenes]
     if not scene_ids:
-        raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes: build it with `lfcc data`")
+        raise ValueError(f"{store.path} has no complete {cfg.report.split} scenes"
+                         + (f" of {low}-{high} fluid particles ({len(split)} outside that range): add test scenes"
+                            if split else ": build it with `lfcc data`"))
     specs = [SceneSpec.from_dict(store.open_scene(s).attrs["spec"]) for s in scene_ids]
     return specs, dict(store.open_scene(scene_ids[0]).attrs["solver"])
 
 
 def run_sweep(cfg, tr) -> Path:
-    """Measure every point; writes <reports>/<sweep name>/points.json (and effects.json)."""
+    """Measure every point; writes <reports>/<sweep name>/points.json (and effects.json, scaling.json)."""
     sw = cfg.report.sweep
     paths = Paths.from_config(cfg.paths)
     out = paths.reports / sw.name
     store = Store(cfg.dataset.store)
     specs, base = sweep_scenes(cfg, store)
+    starts = {s.scene_id: stride_frames(s.num_frames, sw.init_stride) for s in specs}
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
     jobs = paths.groundtruth / f"{store.manifest()['dataset']}-{sw.name}"
-    ref_store, refs = reference_store(cfg, store, specs, reference, jobs)
-    points = []
+    ref_store, refs = reference_store(cfg, store, specs, reference, jobs, starts)
+    points = floor_points(reference, specs, jobs, refs, starts, sw)
     for label, changes in tqdm(sw.solver.items(), desc="DFSPH settings", unit="setting"):
         solver = {**base, **OmegaConf.to_container(changes, resolve=True)}
         SolverConfig(**solver)  # the merged setting is checked as any solver config is
-        points.append(dfsph_point(label, solver, specs, jobs, refs, sw.repeats))
+        points.append(dfsph_point(label, solver, specs, jobs, refs, starts, sw))
     # the sweep's own train/eval runs go to an MLflow experiment of their own, apart from Table 1/2's
     shared = [*shared_overrides(), f"tracking.experiment={cfg.tracking.experiment}-{sw.name}"]
     for label, overrides in tqdm(sw.learned.items(), desc="learned models", unit="model"):
         points.append(learned_point(cfg, label, list(overrides), shared, ref_store, out / "logs"))
     for p in points:
         print(f"  {p['kind']:8s} {p['label']:28s} {p.get('status')}")
-        if p.get("status") == "ok":
+        if p.get("status") == "ok" and p.get("time_ms") is not None:
             tr.log_metrics({f"{p['kind']}.{p['label']}.time_ms": p["time_ms"],
-                            f"{p['kind']}.{p['label']}.error_mm": p["error_mm"]})
+                            f"{p['kind']}.{p['label']}.n2_mm": p["errors"]["n2_mm"]["mean"]})
     manifest = store.manifest()["scenes"]
     result = {"sweep": sw.name, "scenes": [s.scene_id for s in specs], "store": str(store.path),
               "particles": [manifest[s.scene_id]["particles"] for s in specs], "reference": reference,
+              "init_stride": sw.init_stride, "horizons": list(sw.horizons), "starts": starts,
               "reference_store": str(ref_store.path), "machine": machine(), "points": points}
     atomic_write_text(out / "points.json", json.dumps(result, indent=1))
     if sw.effects:
         rows = effect_bench.effect_costs(specs[0], base, out / "effects")
         atomic_write_text(out / "effects.json", json.dumps({**machine(), "scene": specs[0].scene_id, "rows": rows},
                                                            indent=1))
+    if sw.scaling:
+        atomic_write_text(out / "scaling.json", json.dumps(scaling.measure(sw.scaling, base, specs[0], out / "scaling"),
+                                                           indent=1))
     return out
 
 
 def render(out: Path) -> dict[str, str]:
-    """{file name: text} of a finished sweep, and its plot written beside points.json."""
+    """{file name: text} of a finished sweep, and its plots written beside points.json."""
     result = json.loads((out / "points.json").read_text())
     points = result["points"]
     particles = ", ".join(map(str, result.get("particles", [])))
     accuracy_cost.plot(points, out / "accuracy_cost.png",
                        f"{result['sweep']}: {len(result['scenes'])} test scene(s) of {Path(result['store']).name} "
-                       f"({particles} fluid particles)")
-    files = {"accuracy_cost.md": accuracy_cost.markdown(points)}
+                       f"({particles} fluid particles), restarts every {result['init_stride']}th frame")
+    files = {"accuracy_cost.md": accuracy_cost.markdown(points, result["horizons"])}
     if (out / "effects.json").exists():
         files["effects.md"] = effect_bench.markdown(json.loads((out / "effects.json").read_text())["rows"])
+    if (out / "scaling.json").exists():
+        measured = json.loads((out / "scaling.json").read_text())
+        scaling.plot(measured, out / "scaling.png")
+        files["scaling.md"] = scaling.markdown(measured)
     return files
+
