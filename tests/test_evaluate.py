@@ -96,6 +96,10 @@ def test_protocol_frames_and_alignment():
     assert r["n1_mm"] == pytest.approx(1.0, rel=1e-3) and r["n2_mm"] == pytest.approx(3.0, rel=1e-3)
     rows, _, _ = protocol.rollout(off, 5, [])
     assert [round(x["error_mm"], 2) for x in rows[:4]] == [1.0, 3.0, 6.0, 10.0]  # k (k + 1) / 2 mm
+    # rolling on from the same starts: n+4 is 10 mm off; past the sequence's end there is no value
+    r0, r5, r9 = protocol.two_step_errors(off, [0, 5, 9], horizons=[4])
+    assert r0["h4_mm"] == pytest.approx(10.0, rel=1e-3) and r5["h4_mm"] == pytest.approx(10.0, rel=1e-3)
+    assert r9["h4_mm"] is None and r9["n2_mm"] == pytest.approx(3.0, rel=1e-3)  # frame 13 does not exist
 
 
 def test_a_diverging_rollout_reports_its_first_non_finite_frame():

@@ -1,5 +1,6 @@
 """Reports: Table 1/2 render from stored eval runs, the Pareto front by hand, and the accuracy-cost sweep."""
 import json
+import math
 import re
 
 import pytest
@@ -31,16 +32,25 @@ def test_tables_render_from_stored_runs_beside_the_paper():
     assert r"\begin{tabular}{lrrrrrrrrr}" in tex and r"ablation\_no\_window" in tex and "--" in tex
 
 
+def _errors(n2, p10=None, p90=None):
+    s = {"mean": n2, "std": 0.1, "p10": p10 if p10 is not None else n2, "p90": p90 if p90 is not None else n2,
+         "count": 3, "nonfinite": 0}
+    return {"n1_mm": s, "n2_mm": s}
+
+
 def test_pareto_front_by_hand():
-    pts = [{"kind": "dfsph", "label": "a", "time_ms": 10.0, "error_mm": 1.0},
-           {"kind": "learned", "label": "b", "time_ms": 1.0, "error_mm": 5.0},
-           {"kind": "learned", "label": "c", "time_ms": 2.0, "error_mm": 6.0},  # slower and worse than b
-           {"kind": "dfsph", "label": "d", "time_ms": 20.0, "error_mm": 1.0},  # as wrong as a, slower
+    pts = [{"kind": "dfsph", "label": "a", "time_ms": 10.0, "errors": _errors(1.0), "threads": 1},
+           {"kind": "learned", "label": "b", "time_ms": 1.0, "errors": _errors(5.0), "iterations": 300},
+           {"kind": "learned", "label": "c", "time_ms": 2.0, "errors": _errors(6.0), "iterations": 50000},  # worse than b
+           {"kind": "dfsph", "label": "d", "time_ms": 20.0, "errors": _errors(1.0), "threads": 1},  # as wrong as a
+           {"kind": "floor", "label": "f", "errors": _errors(1e-4, 1e-5, 2e-4), "threads": 1},  # untimed: no front
            {"kind": "dfsph", "label": "e", "status": "failed: crash"}]
     front = {p["label"]: p["on_front"] for p in accuracy_cost.pareto(pts)}
     assert front == {"a": True, "b": True, "c": False, "d": False}
-    table = accuracy_cost.markdown(pts)
-    assert "| dfsph | e | – | – | – | – | – | failed: crash |" in table
+    table = accuracy_cost.markdown(pts, [])
+    assert "| dfsph | e | – | – | – | – | – | – | failed: crash |" in table
+    assert "| learned | c | 50000 iterations | 2.00 | 6 ± 0.1 [6, 6] | 6 ± 0.1 [6, 6] | – | – |  |" in table
+    assert "| floor | f | 1 thread(s) | – | 0.0001 ± 0.1 [1e-05, 0.0002] |" in table
 
 
 @pytest.mark.slow
@@ -62,22 +72,48 @@ def test_lfcc_report_without_eval_runs_says_what_to_do(tmp_path):
 
 @pytest.mark.slow
 def test_smoke_sweep_measures_both_kinds_and_plots(tiny_data, tmp_path):
+    """The smoke sweep end to end; its learned point's restart errors are those of the model's own steps from
+    the same starts of the same reference scenes (what `lfcc eval` reports as n+1 / n+2)."""
+    import numpy as np
+
+    from pipeline.evaluate import protocol
+    from pipeline.model.checkpoint import trained_model
+    from pipeline.store.zarr_store import Store
+
     _, store = tiny_data
     root = tmp_path / "out"
     r = run_lfcc("report", "+sweep=smoke", *[a for a in TINY if a.startswith("dataset")],
-                 f"dataset.store={store.path}", root=root, timeout=900)
+                 f"dataset.store={store.path}", root=root, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     result = json.loads((root / "reports" / "smoke" / "points.json").read_text())
     points = {p["label"]: p for p in result["points"]}
-    assert set(points) == {"tiny", "dataset", "loose"} and all(p["status"] == "ok" for p in points.values())
-    assert all(p["time_ms"] > 0 and p["error_mm"] > 0 and p["error_f10_mm"] >= 0 for p in points.values())
+    assert {"tiny", "dataset", "loose"} <= set(points) and all(p["status"] == "ok" for p in points.values())
+    floor = points["reference restarted (frames + solver state)"]
+    assert floor["kind"] == "floor" and floor["errors"]["n2_mm"]["mean"] < 1e-3
+    for label in ("tiny", "dataset", "loose"):
+        p = points[label]
+        assert p["time_ms"] > 0 and p["time_range_ms"][0] <= p["time_ms"] <= p["time_range_ms"][1]
+        assert set(p["errors"]) == {"n1_mm", "n2_mm", "h4_mm"} and p["errors"]["n2_mm"]["mean"] > 0
+    scene = result["scenes"][0]
+    assert result["starts"][scene] == protocol.stride_frames(11, 4) == [0, 4, 8]
+    assert points["dataset"]["starts"] == points["tiny"]["starts"] == 3
     assert points["dataset"]["repeats"] == 2 and points["dataset"]["bitwise_repeatable"]  # single-threaded solver
-    assert points["tiny"]["parameters"] < 100_000  # the sweep's own width, not the default's
-    png = root / "reports" / "smoke" / "accuracy_cost.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert points["tiny"]["parameters"] < 100_000 and points["tiny"]["iterations"] == 2
+    # the learned restart errors, recomputed here from the model and the reference store
+    model = trained_model(next((root / "checkpoints").rglob("last.pt"))).net
+    ref = protocol.load_scene(Store(result["reference_store"]), scene, "cpu")
+    rows = protocol.two_step_errors(protocol.Stepper(model, ref, "cpu"), result["starts"][scene])
+    assert points["tiny"]["errors"]["n1_mm"]["mean"] == pytest.approx(np.mean([r["n1_mm"] for r in rows]), rel=1e-5)
+    assert points["tiny"]["errors"]["n2_mm"]["mean"] == pytest.approx(np.mean([r["n2_mm"] for r in rows]), rel=1e-5)
+    metrics = json.loads(next((root / "eval").rglob("metrics.json")).read_text())["summary"]
+    assert metrics["n2_mm"] == pytest.approx(points["tiny"]["errors"]["n2_mm"]["mean"])
+    for png in ("accuracy_cost.png", "scaling.png"):
+        assert (root / "reports" / "smoke" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    measured = json.loads((root / "reports" / "smoke" / "scaling.json").read_text())
+    assert len(measured["series"]) >= 2 and all(math.isfinite(s["exponent"]) for s in measured["series"].values())
     report = (root / "reports" / "report.md").read_text()
-    assert "What accuracy costs in time" in report and "cost per effect" in report
+    assert "What accuracy costs in time" in report and "cost per effect" in report and "grows with particles" in report
     assert "Tables 1 and 2: no finished `lfcc eval` runs" in report  # the sweep's own evals are kept apart
-    assert re.search(r"\| learned \| tiny \| [0-9.]+ \| [0-9.]+ \|", report)
+    assert re.search(r"\| learned \| tiny \| 2 iterations \| [0-9.]+ \[", report)
     effects = json.loads((root / "reports" / "smoke" / "effects.json").read_text())["rows"]
     assert [r["status"] for r in effects] == ["ok"] * len(effects)
