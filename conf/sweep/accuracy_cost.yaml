@@ -1,9 +1,9 @@
 # @package _global_
 # What accuracy costs in time: `lfcc report +sweep=accuracy_cost [dataset=demo]`.
-# Every learned model is trained (train_overrides, then its own overrides) and evaluated;
-# every DFSPH setting re-simulates the test scenes. All are compared with one tight
-# reference run of the same scenes: error = mean particle distance over the whole
-# sequence, cost = wall time per 50 Hz frame.
+# Every learned model is trained (train_overrides, then its own overrides; or named by
+# eval.checkpoint=..., e.g. dlf:WEIGHTS) and evaluated; every DFSPH setting is restarted from
+# one tight reference run of the same scenes. Error = the restart errors n+1, n+2, n+h from
+# every init_stride-th reference frame (mean, std, 10-90 %); cost = wall time per 50 Hz frame.
 report:
   sweep:
     name: accuracy_cost
@@ -29,5 +29,7 @@ report:
       fixed_2ms: {time_step: fixed, dt: 0.002}
     reference: {time_step: fixed, dt: 0.0005, max_error: 0.01, max_error_v: 0.01}
     max_scenes: 1
+    init_stride: 5
+    horizons: [5, 10, 20]
     repeats: 3
     effects: true

@@ -10,6 +10,9 @@
   shape are written into the particle buffers after set-up, with the particle count
   made exact by the block sizes.
 - Bad input kills the process: callers validate first and run this in a worker process.
+- A restart reproduces a run (~1e-4 mm) only with the run's particle order and warm-start
+  fields restored (solver_state / restore), in a fresh process: re-entering runSimulation
+  in one process keeps state we cannot reach and gives 10-25 mm (docs/performance.md).
 """
 from __future__ import annotations
 
