@@ -1,6 +1,6 @@
 # @package _global_
 # What accuracy costs in the paper's regime: `lfcc data dataset=paper_sweep && lfcc report +sweep=paper
-# '+report.sweep.learned.published=[eval.checkpoint=dlf:/path/to/dlf_pretrained_model_weights.pt]'`.
+# '+report.sweep.learned.published=["eval.checkpoint=dlf:/path/to/dlf_pretrained_model_weights.pt"]'`.
 # Test scenes of 3-10k fluid particles from the paper's sampler, simulated as its data (solver=dlf2020:
 # fixed 1 ms, Akinci 2012 walls, Bender-Koschier viscosity), against a fixed 0.5 ms reference;
 # restarts from every 5th frame. Learned points need a model: the published weights above (50,000

@@ -37,6 +37,10 @@ TIME_TOLERANCE = 1e-5  # the solver's clock is float32
 PAST_THE_END = 1e9  # a clock value past any stopAt
 FRAME_FIELDS = ("position", "velocity")  # what a stored frame holds
 TIME_STEP_KEY = "time step size"
+# fields of 6-vectors and 6x6 matrices have no buffer view: read and written per particle through their method
+PER_PARTICLE_FIELDS = {"viscosity lambda": ("getViscosityBase", "getViscosityLambda", "setViscosityLambda"),
+                       "target strain rate": ("getViscosityBase", "getTargetStrainRate", "setTargetStrainRate"),
+                       "viscosity factor": ("getViscosityBase", "getViscosityFactor", "setViscosityFactor")}
 
 
 def import_solver():
@@ -243,13 +247,26 @@ class Simulation:
             raise RuntimeError(f"the solver stopped after frame {nxt - 1} of {first}..{last}")
 
     def solver_state(self) -> dict[str, np.ndarray]:
-        """What a restart needs beyond the frames: every field buffer other than position and velocity, in
-        the solver's own particle order ('id': z-sorted every 500 steps), and the current time step size.
+        """What a restart needs beyond the frames: every field other than position and velocity, in the
+        solver's own particle order ('id': z-sorted every 500 steps), and the current time step size.
         Measured (docs/performance.md): the order and the warm starts of the iterative solvers ('p / rho^2',
-        'p_v / rho^2', Weiler 2018's 'velocity difference') set the restart error; with them it is ~1e-4 mm."""
+        'p_v / rho^2', Weiler 2018's 'velocity difference', Bender-Koschier 2017's 'viscosity lambda') set
+        the restart error; with them it is ~1e-4 mm. A field with neither a buffer nor a known method is
+        left out (RuntimeError would lose the run)."""
         n = self.fm.numActiveParticles()
-        names = [self.fm.getField(i).name for i in range(self.fm.numberOfFields())]
-        state = {k: self._buffer(k)[:n].copy() for k in names if k not in FRAME_FIELDS}
+        state = {}
+        for name in (self.fm.getField(i).name for i in range(self.fm.numberOfFields())):
+            if name in FRAME_FIELDS:
+                continue
+            if name in PER_PARTICLE_FIELDS:
+                owner, getter, _ = PER_PARTICLE_FIELDS[name]
+                get = getattr(getattr(self.fm, owner)(), getter)
+                state[name] = np.stack([np.asarray(get(i)) for i in range(n)]).astype(np.float32)
+                continue
+            try:
+                state[name] = self._buffer(name)[:n].copy()
+            except (RuntimeError, ValueError, TypeError):  # no buffer view
+                continue
         return state | {TIME_STEP_KEY: np.float64(self.tm.getTimeStepSize())}
 
     def restore(self, pos: np.ndarray, vel: np.ndarray, solver_state: dict[str, np.ndarray] | None) -> None:
@@ -258,6 +275,11 @@ class Simulation:
         for name, values in (solver_state or {}).items():
             if name == TIME_STEP_KEY:
                 self.tm.setTimeStepSize(float(values))
+            elif name in PER_PARTICLE_FIELDS:
+                owner, _, setter = PER_PARTICLE_FIELDS[name]
+                put = getattr(getattr(self.fm, owner)(), setter)
+                for i, v in enumerate(values.astype(np.float64)):
+                    put(i, v)
             else:
                 self._buffer(name)[:len(values)] = values
         self.set_state(pos, vel)
