@@ -134,8 +134,12 @@ def markdown(measured: dict) -> str:
                   for s in series.values())] for k, n in enumerate(counts)]
     rows.append(["fitted exponent b (t = a N^b)", *(f"{s['exponent']:.2f}" for s in series.values())])
     lines = [tables.markdown(header, rows), ""]
+    low, high = min(counts), max(counts)
     for c in measured["crossovers"]:
-        where = "none (parallel fits)" if c["particles"] is None else f"{c['particles']:.3g} fluid particles"
+        n = c["particles"]
+        where = ("nowhere (parallel fits)" if n is None else f"{n:.3g} fluid particles"
+                 + ("" if low <= n <= high else f", extrapolated outside the measured {low}-{high}: "
+                    f"by the fits the cheaper one stays cheaper over the whole range"))
         lines.append(f"- {c['a']} and {c['b']} cost the same at {where}")
     lines.append(f"\n(load average {measured['load_average']} on {measured['cpus']} cores)")
     return "\n".join(lines)
