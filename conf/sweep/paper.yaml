@@ -1,10 +1,10 @@
 # @package _global_
-# What accuracy costs in the paper's regime: `lfcc data dataset=paper_sweep && lfcc report +sweep=paper
-# '+report.sweep.learned.published=["eval.checkpoint=dlf:/path/to/dlf_pretrained_model_weights.pt"]'`.
+# What accuracy costs in the paper's regime: `lfcc data dataset=paper_sweep && LFCC_DLF_WEIGHTS=/path/to/
+# dlf_pretrained_model_weights.pt lfcc report +sweep=paper` (without the file the published point fails, named).
 # Test scenes of 3-10k fluid particles from the paper's sampler, simulated as its data (solver=dlf2020:
 # fixed 1 ms, Akinci 2012 walls, Bender-Koschier viscosity), against a fixed 0.5 ms reference;
-# restarts from every 5th frame. Learned points need a model: the published weights above (50,000
-# iterations) or one trained here (+report.sweep.learned.<label>=[...] with report.sweep.train_overrides).
+# restarts from every 5th frame. Learned points: the published weights (50,000 iterations), and any
+# trained here (+report.sweep.learned.<label>=[...] with report.sweep.train_overrides and training scenes).
 defaults:
   - override /dataset: paper_sweep
 
@@ -12,7 +12,8 @@ report:
   sweep:
     name: paper
     train_overrides: []
-    learned: {}
+    learned:
+      published: ["eval.checkpoint=dlf:${oc.env:LFCC_DLF_WEIGHTS,dlf_pretrained_model_weights.pt}"]
     solver:
       dataset: {}
       fixed_2ms: {dt: 0.002}
