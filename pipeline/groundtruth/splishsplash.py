@@ -10,6 +10,9 @@
   shape are written into the particle buffers after set-up, with the particle count
   made exact by the block sizes.
 - Bad input kills the process: callers validate first and run this in a worker process.
+- A restart reproduces a run (~1e-4 mm) only with the run's particle order and warm-start
+  fields restored (solver_state / restore), in a fresh process: re-entering runSimulation
+  in one process keeps state we cannot reach and gives 10-25 mm (docs/performance.md).
 """
 from __future__ import annotations
 
@@ -33,6 +36,13 @@ FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real pa
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
 GRAVITY = 9.81  # m/s^2, along -y
 MIN_PARTICLES = 8  # the smallest lattice block the solver fills (2 x 2 x 2)
+PAST_THE_END = 1e9  # a clock value past any stopAt
+FRAME_FIELDS = ("position", "velocity")  # what a stored frame holds
+TIME_STEP_KEY = "time step size"
+# fields of 6-vectors and 6x6 matrices have no buffer view: read and written per particle through their method
+PER_PARTICLE_FIELDS = {"viscosity lambda": ("getViscosityBase", "getViscosityLambda", "setViscosityLambda"),
+                       "target strain rate": ("getViscosityBase", "getTargetStrainRate", "setTargetStrainRate"),
+                       "viscosity factor": ("getViscosityBase", "getViscosityFactor", "setViscosityFactor")}
 
 
 def import_solver():
@@ -208,14 +218,18 @@ class Simulation:
         order = np.argsort(self._buffer("id")[:n], kind="stable")
         return {k: self._buffer(k)[:n][order].copy() for k in ("position", "velocity", "density")}
 
-    def run(self, frame_times: np.ndarray, on_frame: Callable[[int, dict], None]) -> None:
-        """Calls on_frame(k, state) at every frame time (frame 0 before the first step)."""
-        on_frame(0, self.state())
-        nxt = 1
+    def run(self, frame_times: np.ndarray, on_frame: Callable[[int, dict], None], first: int = 0,
+            last: int | None = None) -> None:
+        """Calls on_frame(k, state) at every frame time from frame `first` (before its first step; the
+        solver's clock is set to it) to frame `last` (default: the last); runSimulation can be re-entered."""
+        last = len(frame_times) - 1 if last is None else last
+        self.tm.setTime(float(frame_times[first]))
+        on_frame(first, self.state())
+        nxt = first + 1
 
         def after_step():
             nonlocal nxt
-            if nxt >= len(frame_times):
+            if nxt > last:
                 return
             t = self.tm.getTime()
             if t >= frame_times[nxt] - TIME_TOLERANCE:
@@ -223,14 +237,55 @@ class Simulation:
                 on_frame(nxt, self.state())
                 nxt += 1
                 t = self.tm.getTime()
-            if nxt < len(frame_times):
+            if nxt > last:
+                self.tm.setTime(PAST_THE_END)  # runSimulation returns once the clock is past stopAt
+            else:
                 self._clip_step(frame_times[nxt] - t)
 
-        self._clip_step(frame_times[1] - self.tm.getTime() if len(frame_times) > 1 else 1.0)
-        self.base.setTimeStepCB(after_step)
-        self.base.runSimulation()
-        if nxt < len(frame_times):
-            raise RuntimeError(f"the solver stopped after {nxt} of {len(frame_times)} frames")
+        if nxt <= last:
+            self._clip_step(frame_times[nxt] - self.tm.getTime())
+            self.base.setTimeStepCB(after_step)
+            self.base.runSimulation()
+        if nxt <= last:
+            raise RuntimeError(f"the solver stopped after frame {nxt - 1} of {first}..{last}")
+
+    def solver_state(self) -> dict[str, np.ndarray]:
+        """What a restart needs beyond the frames: every field other than position and velocity, in the
+        solver's own particle order ('id': z-sorted every 500 steps), and the current time step size.
+        Measured (docs/performance.md): the order and the warm starts of the iterative solvers ('p / rho^2',
+        'p_v / rho^2', Weiler 2018's 'velocity difference', Bender-Koschier 2017's 'viscosity lambda') set
+        the restart error; with them it is ~1e-4 mm. A field with neither a buffer nor a known method is
+        left out (RuntimeError would lose the run)."""
+        n = self.fm.numActiveParticles()
+        state = {}
+        for name in (self.fm.getField(i).name for i in range(self.fm.numberOfFields())):
+            if name in FRAME_FIELDS:
+                continue
+            if name in PER_PARTICLE_FIELDS:
+                owner, getter, _ = PER_PARTICLE_FIELDS[name]
+                get = getattr(getattr(self.fm, owner)(), getter)
+                state[name] = np.stack([np.asarray(get(i)) for i in range(n)]).astype(np.float32)
+                continue
+            try:
+                state[name] = self._buffer(name)[:n].copy()
+            except (RuntimeError, ValueError, TypeError):  # no buffer view
+                continue
+        return state | {TIME_STEP_KEY: np.float64(self.tm.getTimeStepSize())}
+
+    def restore(self, pos: np.ndarray, vel: np.ndarray, solver_state: dict[str, np.ndarray] | None) -> None:
+        """A stored frame (positions and velocities sorted by id) with, if given, the solver state recorded
+        with it (solver_state()): the fields in their recorded particle order, then the frame in that order."""
+        for name, values in (solver_state or {}).items():
+            if name == TIME_STEP_KEY:
+                self.tm.setTimeStepSize(float(values))
+            elif name in PER_PARTICLE_FIELDS:
+                owner, _, setter = PER_PARTICLE_FIELDS[name]
+                put = getattr(getattr(self.fm, owner)(), setter)
+                for i, v in enumerate(values.astype(np.float64)):
+                    put(i, v)
+            else:
+                self._buffer(name)[:len(values)] = values
+        self.set_state(pos, vel)
 
     def _clip_step(self, remaining: float) -> None:
         """Make the next step end exactly at the next frame time, never past it."""
