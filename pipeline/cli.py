@@ -105,6 +105,13 @@ def _precheck(name: str, stage: Stage, overrides: list[str]):
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name=name):
             cfg = compose(config_name=stage.config, overrides=plain)
         config.validate(cfg)
+    except (AssertionError, AttributeError):  # OmegaConf, setting a key under a null node
+        off = sorted({o.split("=")[0].split(".")[2] for o in plain if o.startswith("scene.effects.")
+                      and o.count(".") > 2})
+        hint = (f"scene.effects.{off[0]} is off (null): turn it on first with +effects={off[0]}" if off
+                else "a key under a null (absent) config node cannot be set: give the whole node")
+        print(f"lfcc {name}: config error: {hint} (overrides: {' '.join(plain)})", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG) from None
     except (HydraException, OmegaConfBaseException, config.ConfigError, ValueError) as err:
         msg = str(err).strip()
         cause = err.__cause__

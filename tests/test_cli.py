@@ -62,3 +62,14 @@ def test_submitit_slurm_launcher_config_composes(out_root):
     r = run_lfcc("groundtruth", "dataset.parts=2", "hydra/launcher=submitit_slurm", "--cfg", "hydra")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "hydra/launcher: submitit_slurm" in r.stdout and "submitit_folder" in r.stdout
+
+
+def test_an_effect_that_is_off_is_turned_on_by_its_preset_not_by_a_key_under_null(tmp_path):
+    r = run_lfcc("data", "scene.effects.surface_tension.method=he_2014", root=tmp_path)
+    assert r.returncode == EXIT_CONFIG and "turn it on first with +effects=surface_tension" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = run_lfcc("data", "+effects=[surface_tension,drag]", "scene.effects.surface_tension.method=he_2014",
+                 "--cfg", "job", root=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    effects = r.stdout[r.stdout.index("effects:"):]
+    assert "method: he_2014" in effects and "method: macklin_2014" in effects and "vorticity: null" in effects
