@@ -193,8 +193,9 @@ with tracking.stage_run(cfg, "scenes") as run:
 @pytest.mark.slow
 def test_stages_starting_at_once_on_a_fresh_root_share_one_database(tmp_path):
     start = time.time() + 8  # after every process has imported mlflow
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}  # an earlier test's may linger
     procs = [subprocess.Popen([sys.executable, "-c", RACE, str(tmp_path), str(start)], stderr=subprocess.PIPE,
-                              text=True) for _ in range(3)]
+                              text=True, env=env) for _ in range(3)]
     errors = [p.communicate(timeout=300)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], "\n".join(e[-1500:] for e in errors)
     from mlflow.tracking import MlflowClient
@@ -349,6 +350,9 @@ def test_user_mistakes_give_one_line_and_no_traceback(evaluated, tmp_path):
     (tmp_path / "empty.zarr").mkdir()
     (tmp_path / "h5").mkdir()
     (tmp_path / "h5" / "train.h5").write_text("not HDF5")
+    (tmp_path / "h5" / "metadata.json").write_text('{"dim": 3, "dt": 0.02, "dx": 0.05, "g_ext_magnitude": 9.81}')
+    (tmp_path / "h5_no_meta").mkdir()
+    (tmp_path / "h5_no_meta" / "train.h5").write_text("not HDF5")
     good = good_checkpoint.read_bytes()
 
     cases = [  # (what, args, root, words in the message)
@@ -385,6 +389,8 @@ def test_user_mistakes_give_one_line_and_no_traceback(evaluated, tmp_path):
                                      "tracking=off"], fresh_root("a"), ["not an lfcc store"]),
         ("import a non-HDF5 file", ["data", "import", "dataset.interchange=" + str(tmp_path / "h5"), "tracking=off"],
          fresh_root("i"), ["not a readable HDF5 file", "train.h5"]),
+        ("import with no metadata.json", ["data", "import", "dataset.interchange=" + str(tmp_path / "h5_no_meta"),
+                                          "tracking=off"], fresh_root("m"), ["cannot read the data set's metadata"]),
     ]
     failures = []
     for what, args, root, words in cases:
