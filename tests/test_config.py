@@ -10,7 +10,8 @@ from pipeline.paths import CONF_DIR
 
 config.register()
 PRIMARY = sorted({s.config for s in STAGES.values()})
-GROUPS = sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ("experiment", "sweep", "suite"))
+ADD_ONS = ("experiment", "sweep", "suite", "effects")  # groups added with +group=option, composed below
+GROUPS = sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ADD_ONS)
 
 
 def composed(name, overrides=()):
@@ -75,6 +76,13 @@ def test_out_of_range_values_name_the_key(override, key):
     primary = "train" if override.lstrip("+").startswith("model") else "data"
     with pytest.raises(config.ConfigError, match=key.replace(".", "\\.")):
         config.validate(composed(primary, [override]))
+
+
+@pytest.mark.parametrize("effect", sorted(p.stem for p in (CONF_DIR / "effects").glob("*.yaml")))
+def test_every_effect_preset_turns_its_effect_on(effect):
+    cfg = config.validate(composed("data", [f"+effects={effect}"]))
+    on = {name for name in ("viscosity", "surface_tension", "vorticity", "drag") if getattr(cfg.scene.effects, name)}
+    assert on == {"viscosity", effect}
 
 
 @pytest.mark.parametrize("sweep", sorted(p.stem for p in (CONF_DIR / "sweep").glob("*.yaml")))
