@@ -171,7 +171,7 @@ class SolverConfig:
     dt: float = 0.001  # fixed step, or the first step under CFL
     cfl_max_dt: float = 0.005
     cfl_factor: float = 0.5
-    max_error: float = 0.05  # percent
+    max_error: float = 0.01  # percent (0.05 under CFL 5 ms blew up a demo scene: conf/solver/default.yaml)
     max_error_v: float = 0.1  # percent
     max_iterations: int = 100
     max_iterations_v: int = 100

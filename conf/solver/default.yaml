@@ -1,10 +1,12 @@
-# Faster default: CFL time step up to 5 ms (about 3x cheaper than fixed 1 ms; NOTES §9
-# gives its restart error, 1.65 / 4.55 mm against 0.60 / 1.65 mm for fixed 1 ms).
+# Faster default: CFL time step up to 5 ms (NOTES §9 gives its restart error, 1.65 / 4.55 mm
+# against 0.60 / 1.65 mm for fixed 1 ms; cheaper where the fluid is calm).
 time_step: cfl
 dt: 0.001
 cfl_max_dt: 0.005
 cfl_factor: 0.5
-max_error: 0.05
+# 0.01 %: the solver's own default, what every scene before the DFSPH block was read ran; 0.05 %
+# (the old value, never applied until then) blew up a demo scene under CFL 5 ms (energy +352 %)
+max_error: 0.01
 max_error_v: 0.1
 max_iterations: 100
 max_iterations_v: 100
