@@ -34,7 +34,7 @@ STAGES: dict[str, Stage] = {
     "rollout": Stage("rollout", "pipeline.rollout.stage:run",
                      "the learned simulator on a scene (emitters, npz/PLY/VTK exports, render); "
                      "+suite=stability: the hard cases, learned and DFSPH"),
-    "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 7),
+    "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 17),
     "bench": Stage("bench", "pipeline.bench.stage:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
     "demo": Stage("demo", "pipeline.demo:run",
                   "the whole pipeline on the small demo preset (what `make demo` runs)"),
