@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
-from pipeline.paths import safe_name
+from pipeline.paths import Paths, model_dir, safe_name
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
 
@@ -111,8 +111,7 @@ def published_model(path: Path) -> TrainedModel:
 
 def resolve_checkpoint(cfg, ref: str | None) -> Path:
     """A training checkpoint's file: null (this config's training run), a path, or runs:/<mlflow run id>."""
-    from pipeline import tracking
-    from pipeline.paths import Paths, model_dir
+    from pipeline import tracking  # here: MLflow only where runs:/ is used
 
     if ref is None:
         path = model_dir(cfg) / "last.pt"
