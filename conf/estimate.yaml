@@ -1,4 +1,4 @@
-# lfcc estimate: viscosity by backpropagation through a trained model.
+# lfcc estimate: viscosity by backpropagation through a trained model (the paper's Table 3).
 defaults:
   - schema_estimate
   - common
@@ -7,7 +7,7 @@ defaults:
   - dataset: default
   - model: cconv
   - train: default
-  - eval: default
+  - estimate: default
   - _self_
 
 stage: estimate

@@ -8,16 +8,14 @@ import traceback
 from dataclasses import dataclass
 
 EXIT_CONFIG = 2
-EXIT_NOT_BUILT = 3
 EXIT_INTERNAL = 70  # EX_SOFTWARE: a bug in lfcc, not a user's mistake
 
 
 @dataclass(frozen=True)
 class Stage:
     config: str  # primary config in conf/
-    target: str | None  # "module:function" taking the composed DictConfig; None: not built yet
+    target: str  # "module:function" taking the composed DictConfig
     help: str
-    issue: int = 0  # where a stage not built yet is tracked
 
 
 STAGES: dict[str, Stage] = {
@@ -34,7 +32,8 @@ STAGES: dict[str, Stage] = {
     "rollout": Stage("rollout", "pipeline.rollout.stage:run",
                      "the learned simulator on a scene (emitters, npz/PLY/VTK exports, render); "
                      "+suite=stability: the hard cases, learned and DFSPH"),
-    "estimate": Stage("estimate", None, "estimate viscosity by backpropagation through a trained model", 17),
+    "estimate": Stage("estimate", "pipeline.estimate.stage:run",
+                      "viscosity of observed scenes by backpropagation through a trained model (Table 3)"),
     "bench": Stage("bench", "pipeline.bench.stage:run", "side-by-side timings (bench.target=ops|groundtruth|train)"),
     "demo": Stage("demo", "pipeline.demo:run",
                   "the whole pipeline on the small demo preset (what `make demo` runs)"),
@@ -146,9 +145,6 @@ def _run_task(name: str, stage: Stage, cfg):
     except (config.ConfigError, ValueError) as err:
         print(f"lfcc {name}: config error: {err}", file=sys.stderr)
         raise SystemExit(EXIT_CONFIG) from None
-    if stage.target is None:
-        print(f"lfcc {name}: this stage is not built yet (tracked in issue #{stage.issue})", file=sys.stderr)
-        raise SystemExit(EXIT_NOT_BUILT)
     module, func = stage.target.split(":")
     try:
         return getattr(importlib.import_module(module), func)(cfg)
@@ -203,14 +199,6 @@ def main(argv: list[str] | None = None) -> int:
     if args and (name, args[0]) in SUBCOMMANDS:
         stage = SUBCOMMANDS[(name, args[0])]
         name, args = f"{name} {args[0]}", args[1:]
-    if stage.target is None and not _hydra_flags(args):
-        from pipeline import config
-
-        config.register()
-        _precheck(name, stage, args)
-        print(f"lfcc {name}: this stage is not built yet (tracked in issue #{stage.issue}); its config composes "
-              f"but nothing was run.", file=sys.stderr)
-        return EXIT_NOT_BUILT
     _run_hydra(name.replace(" ", "-"), stage, args)
     return 0
 

@@ -56,6 +56,7 @@ class PathsConfig:
     eval: str = "${.root}/eval"
     reports: str = "${.root}/reports"
     rollouts: str = "${.root}/rollouts"
+    estimates: str = "${.root}/estimates"
     mlruns: str = "${.root}/mlruns"
     runs: str = "${.root}/runs"
 
@@ -445,6 +446,57 @@ class EvalStageConfig(TrainStageConfig):
     eval: EvalConfig = field(default_factory=EvalConfig)
 
 
+ESTIMATE_GRADIENTS = ("positions", "features")
+
+
+@dataclass
+class EstimateConfig:
+    """`lfcc estimate`: viscosity by gradient descent through a trained network (the paper's Table 3)."""
+
+    # null: the checkpoint this config's training wrote; a path; runs:/<mlflow run id>
+    checkpoint: Optional[str] = None
+    split: str = "test"
+    scenes: Optional[list[str]] = None  # scene ids of the store; None: every scene of the split
+    starts: int = 10  # random initial values per scene (the paper: 10)
+    seed: int = 0
+    bounds: list[float] = field(default_factory=lambda: [0.0, 0.5])  # nu = low + (high - low) sigmoid(theta)
+    init_range: list[float] = field(default_factory=lambda: [0.01, 0.3])  # initial values, uniform
+    window: int = 2  # learned steps per window, each compared with ground truth
+    start_frames: list[int] = field(default_factory=lambda: [0, 20, 40, 60, 80])  # window starts
+    iterations: int = 20  # L-BFGS iterations (strong-Wolfe line search) on theta
+    lr: float = 1.0
+    # positions: through the convolutions' geometry as well (our op has those gradients); features:
+    # through the input features only (the reference's op); each listed mode is run and reported
+    gradients: list[str] = field(default_factory=lambda: ["positions", "features"])
+    surface_points: int = 11  # the loss on a grid of nu over bounds, per scene (0: none)
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        _choice("estimate.split", self.split, ("train", "valid", "test"))
+        if not self.gradients:
+            raise ConfigError("estimate.gradients must list at least one of: positions, features")
+        for g in self.gradients:
+            _choice("estimate.gradients", g, ESTIMATE_GRADIENTS)
+        for key in ("starts", "window", "iterations"):
+            _positive(f"estimate.{key}", getattr(self, key))
+        _positive("estimate.lr", self.lr)
+        _positive("estimate.surface_points", self.surface_points, strict=False)
+        _range("estimate.bounds", self.bounds, low=0.0)
+        _range("estimate.init_range", self.init_range)
+        lo, hi = self.bounds
+        if not lo < hi or not lo < self.init_range[0] <= self.init_range[1] < hi:
+            raise ConfigError(f"estimate.init_range={list(self.init_range)} must lie strictly inside "
+                              f"estimate.bounds={list(self.bounds)} (the sigmoid reaches the bounds only at infinity)")
+        if not self.start_frames or min(self.start_frames) < 0:
+            raise ConfigError(f"estimate.start_frames={list(self.start_frames)} must list frame indices >= 0")
+        _choice("estimate.device", self.device.split(":")[0], ("cpu", "cuda"))
+
+
+@dataclass
+class EstimateStageConfig(TrainStageConfig):
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+
+
 @dataclass
 class RolloutStageConfig(TrainStageConfig):
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
@@ -548,7 +600,7 @@ SCHEMAS = {
     "eval": EvalStageConfig,
     "report": ReportStageConfig,
     "rollout": RolloutStageConfig,
-    "estimate": EvalStageConfig,
+    "estimate": EstimateStageConfig,
     "bench": BenchStageConfig,
     "demo": DemoStageConfig,
 }

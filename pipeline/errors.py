@@ -43,9 +43,3 @@ class NonFiniteState(StageFailed):
     def __init__(self, message: str, frame: int, particles: list[int]):
         super().__init__(message)
         self.frame, self.particles = frame, particles
-
-
-class NotBuilt(LfccError):
-    """A stage or option that does not exist yet: exit 3."""
-
-    exit_code = 3

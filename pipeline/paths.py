@@ -48,6 +48,7 @@ class Paths:
     eval: Path
     reports: Path
     rollouts: Path
+    estimates: Path
     mlruns: Path
     runs: Path
 

@@ -2,7 +2,7 @@
 import pytest
 
 from conftest import run_lfcc
-from pipeline.cli import EXIT_CONFIG, EXIT_NOT_BUILT, STAGES
+from pipeline.cli import EXIT_CONFIG, STAGES
 
 
 def test_help_lists_every_stage_with_a_line():
@@ -42,12 +42,6 @@ def test_bad_config_exits_2_naming_the_key(out_root, override, expected):
     assert r.returncode == EXIT_CONFIG, r.stderr
     assert expected in r.stderr
     assert not (out_root / "runs").exists()  # nothing was started
-
-
-@pytest.mark.parametrize("name", [n for n, s in STAGES.items() if s.target is None])
-def test_unbuilt_stage_says_so_and_exits_non_zero(out_root, name):
-    r = run_lfcc(name)
-    assert r.returncode == EXIT_NOT_BUILT and "not built yet" in r.stderr
 
 
 def test_multirun_through_the_joblib_launcher(out_root):

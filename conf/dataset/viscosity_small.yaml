@@ -6,6 +6,11 @@ defaults:
   - override /scene: viscosity_small
   - _self_
 
+# CFL steps up to 1 ms: with the viscosity really applied (0.05-0.17), 4 of 45 scenes blew up
+# under the default's 5 ms (energy +150-470 % within 0.6 s).
+solver:
+  cfl_max_dt: 0.001
+
 dataset:
   name: viscosity_small
   num_train: 40

@@ -7,5 +7,6 @@ checkpoints: ${.root}/checkpoints
 eval: ${.root}/eval
 reports: ${.root}/reports
 rollouts: ${.root}/rollouts
+estimates: ${.root}/estimates
 mlruns: ${.root}/mlruns
 runs: ${.root}/runs

@@ -1,6 +1,6 @@
 """`lfcc report`: Table 1 / Table 2 from the evaluated runs in MLflow (Markdown and LaTeX), the
-accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first) and the stability
-suites' tables (`lfcc rollout +suite=...`), under
+accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first), the stability
+suites' tables (`lfcc rollout +suite=...`) and Table 3 of each `lfcc estimate` run, under
 <reports>/ and as artifacts of the report's MLflow run.
 """
 from __future__ import annotations
@@ -23,10 +23,11 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     dataset, evals = paper_tables.latest_evals(tracking.find_runs(cfg, "eval"), rcfg.dataset, rcfg.split)
     sweeps = sorted(paths.reports.glob("*/points.json"))  # every sweep run so far
     suites = sorted(paths.rollouts.glob("*/*/stability.md"))  # `lfcc rollout +suite=...`: <model>/<suite>/
+    estimates = sorted(paths.estimates.glob("*/*/table3.md"))  # `lfcc estimate`: <model>/<dataset>/
     missing = (f"no finished `lfcc eval` runs on {dataset or 'any data set'} ({rcfg.split} split) in "
                f"{tracking.tracking_uri(cfg.tracking, paths)}: evaluate a model first (`lfcc eval`), "
                f"or choose report.dataset=<name>-v<version>")
-    if not (evals or sweeps or suites):
+    if not (evals or sweeps or suites or estimates):
         raise LookupError(missing)
     files, sections, extra = {}, [f"# lfcc report: {dataset or 'no evaluated data set'}, {rcfg.split} split"], []
     if evals:
@@ -57,7 +58,7 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
                          f"Plot: {sweep_dir / 'scaling.png'}"]
         if "effects.md" in rendered:
             sections += ["", f"## Ground truth: cost per effect (sweep {name})", "", rendered["effects.md"]]
-    for table in suites:
+    for table in [*suites, *estimates]:
         sections += ["", table.read_text().rstrip(), "", f"(from {table})"]
     bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`
     if bench.exists():

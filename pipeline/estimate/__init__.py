@@ -1,0 +1,1 @@
+"""Stage: viscosity estimation by backpropagation (lfcc estimate)."""
