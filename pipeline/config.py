@@ -382,6 +382,8 @@ class RolloutConfig:
     domain_box: Optional[list[list[float]]] = None  # [[x, y, z] low, [x, y, z] high]: particles outside removed
     max_speed: Optional[float] = None  # clamp (m/s), off by default
     max_correction: Optional[float] = None  # clamp of the network's correction (m per step), off by default
+    # a viscosity model's input nu set at test time (Fig. 6): one value, or one per fluid body; None: the scene's
+    viscosity: Optional[list[float]] = None
     suite: Optional[SuiteConfig] = None
 
     def __post_init__(self) -> None:
@@ -395,6 +397,8 @@ class RolloutConfig:
         for key in ("max_speed", "max_correction"):
             if getattr(self, key) is not None:
                 _positive(f"rollout.{key}", getattr(self, key))
+        if self.viscosity is not None and (not self.viscosity or min(self.viscosity) < 0):
+            raise ConfigError(f"rollout.viscosity={self.viscosity} must list one value >= 0, or one per fluid body")
         box = self.domain_box
         if box is not None and not (len(box) == 2 and all(len(c) == 3 for c in box)
                                     and all(lo < hi for lo, hi in zip(*box))):
@@ -457,13 +461,13 @@ class EstimateConfig:
     checkpoint: Optional[str] = None
     split: str = "test"
     scenes: Optional[list[str]] = None  # scene ids of the store; None: every scene of the split
-    starts: int = 10  # random initial values per scene (the paper: 10)
+    starts: int = 10  # random initial values per scene (the paper: 10); 0: the loss surface only
     seed: int = 0
     bounds: list[float] = field(default_factory=lambda: [0.0, 0.5])  # nu = low + (high - low) sigmoid(theta)
     init_range: list[float] = field(default_factory=lambda: [0.01, 0.3])  # initial values, uniform
-    window: int = 2  # learned steps per window, each compared with ground truth
-    start_frames: list[int] = field(default_factory=lambda: [0, 20, 40, 60, 80])  # window starts
-    iterations: int = 20  # L-BFGS iterations (strong-Wolfe line search) on theta
+    window: int = 5  # learned steps per window, each compared with ground truth (docs/estimate.md: why 5)
+    start_frames: list[int] = field(default_factory=lambda: [0, 10, 20])  # window starts: the motion early on
+    iterations: int = 10  # L-BFGS iterations (strong-Wolfe line search) on theta
     lr: float = 1.0
     # positions: through the convolutions' geometry as well (our op has those gradients); features:
     # through the input features only (the reference's op); each listed mode is run and reported
@@ -477,8 +481,11 @@ class EstimateConfig:
             raise ConfigError("estimate.gradients must list at least one of: positions, features")
         for g in self.gradients:
             _choice("estimate.gradients", g, ESTIMATE_GRADIENTS)
-        for key in ("starts", "window", "iterations"):
+        for key in ("window", "iterations"):
             _positive(f"estimate.{key}", getattr(self, key))
+        _positive("estimate.starts", self.starts, strict=False)
+        if self.starts == 0 and self.surface_points == 0:
+            raise ConfigError("estimate.starts=0 and estimate.surface_points=0: nothing to compute; set either > 0")
         _positive("estimate.lr", self.lr)
         _positive("estimate.surface_points", self.surface_points, strict=False)
         _range("estimate.bounds", self.bounds, low=0.0)

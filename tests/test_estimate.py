@@ -58,7 +58,7 @@ def test_lbfgs_converges_to_the_true_viscosity_from_several_starts():
     net = toy_net()
     loss_fn = WindowLoss(net, observed(net), [0, 2], 2, True, "cpu")
     for initial in (0.02, 0.28):
-        trace = optimise(loss_fn, Bounds(0.0, 0.5), initial, ecfg())
+        trace = optimise(loss_fn, Bounds(0.0, 0.5), initial, ecfg(iterations=20))
         assert trace.status != "diverged"
         assert trace.estimate == pytest.approx(TRUE_NU, rel=0.001), trace.nu[-5:]
         assert trace.loss[-1] < 1e-3 * trace.loss[0]
@@ -191,3 +191,23 @@ def test_lfcc_estimate_end_to_end_writes_table3(tiny_data, tmp_path):
     r = run_lfcc("report", root=root)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Table 3: viscosity estimation" in r.stdout
+
+
+def test_a_rerun_reuses_finished_scene_results_with_the_same_settings(monkeypatch, tmp_path):
+    """parts/<mode>/<scene>.json: kept when the settings match, recomputed when one changes."""
+    from pipeline.estimate import stage
+
+    net = toy_net()
+    scene = observed(net)
+    monkeypatch.setattr(stage, "load_scene", lambda store, sid, device: scene)
+    cfg = OmegaConf.create({"estimate": OmegaConf.to_container(ecfg(starts=1, iterations=2, surface_points=0,
+                                                                    gradients=["positions"]))})
+    key = {"model": "toy", "window": 2}
+    first = stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, key)
+    calls = []
+    monkeypatch.setattr(stage, "optimise", lambda *a: calls.append(a))
+    again = stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, key)
+    assert not calls and again == json.loads(json.dumps(first))
+    with pytest.raises(AttributeError):  # a changed setting: computed anew (here by the stub, which returns None)
+        stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, {**key, "window": 3})
+    assert calls

@@ -11,4 +11,5 @@ gif_fps: 25.0
 domain_box: null      # [[x, y, z], [x, y, z]]: particles outside are removed (and counted)
 max_speed: null       # clamps, off by default
 max_correction: null
+viscosity: null       # a viscosity model's nu at test time: [0.04] for all, or one per fluid body; null: the scene's
 suite: null           # +suite=stability

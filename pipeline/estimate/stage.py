@@ -4,7 +4,8 @@ For each scene of the store's split (by default the 5 test sequences of dataset=
 that differ only in viscosity) and each gradient mode (through the geometry as well, or through
 the input features only), `estimate.starts` optimisations from random initial values
 (pipeline.estimate.optimize). Results go to <paths.estimates>/<model>/<dataset>/
-(estimate.json, table3.md, loss.png) and to an MLflow run nested under the model's training run;
+(estimate.json, table3.md, loss.png; parts/<mode>/<scene>.json as each finishes, reused by a rerun
+with the same settings) and to an MLflow run nested under the model's training run;
 `lfcc report` shows table3.md.
 """
 from __future__ import annotations
@@ -80,26 +81,51 @@ def scene_summary(scene_id: str, true: float, traces: list[dict]) -> dict:
             "relative_error": statistics.fmean(rel) if rel and None not in rel else None}
 
 
-def estimate_scene(net, store: Store, scene_id: str, index: int, mode: str, cfg, device) -> dict:
+def settings(tm, store: Store, ecfg) -> dict:
+    """What a finished (scene, mode) result depends on: a rerun with the same reuses it."""
+    chosen = OmegaConf.to_container(ecfg, resolve=True)
+    return {"model": tm.label, "iteration": tm.iteration, "model_run_id": tm.run_id, "store": store.label,
+            **{k: v for k, v in chosen.items() if k not in ("gradients", "scenes", "device", "checkpoint")}}
+
+
+def estimate_scene(net, store: Store, scene_id: str, index: int, cfg, device, parts: Path, key: dict) -> list[dict]:
+    """One result per gradient mode, each kept in parts/<mode>/<scene>.json (a rerun with the same settings
+    reuses it, so modes can run in separate processes); the loss surface, the same in every mode, once."""
     ecfg = cfg.estimate
     scene = load_scene(store, scene_id, device)
-    loss_fn = WindowLoss(net, scene, list(ecfg.start_frames), ecfg.window, mode == "positions", device)
-    bounds = Bounds(*ecfg.bounds)
-    surface = loss_surface(loss_fn, bounds, ecfg.surface_points) if ecfg.surface_points else []
-    traces = []
-    for k, initial in enumerate(initial_values(ecfg, index)):
-        t0 = time.perf_counter()
-        trace = optimise(loss_fn, bounds, initial, ecfg).as_dict()
-        trace["wall_s"] = time.perf_counter() - t0
-        traces.append(trace)
-        est = trace["estimate"]
-        rel = _relative(est, scene.viscosity) if est is not None else None
-        result = (f"{trace['status']}: {trace['reason']}" if est is None else
-                  f"nu {initial:.3f} -> {est:.3f} (true {scene.viscosity:.3f}, {100 * rel:.1f} %), "
-                  f"{trace['evaluations']} evaluations, {trace['status']}")
-        print(f"  {scene_id} [{mode}] start {k + 1}/{ecfg.starts}: {result}, {trace['wall_s']:.1f} s", flush=True)
-    return {**scene_summary(scene_id, scene.viscosity, traces), "mode": mode, "particles": int(scene.positions.shape[1]),
-            "windows": loss_fn.starts, "surface": surface, "traces": traces}
+    bounds, results, surface = Bounds(*ecfg.bounds), [], None
+    for mode in ecfg.gradients:
+        part = parts / mode / f"{scene_id}.json"
+        if part.exists() and (done := json.loads(part.read_text()))["settings"] == key:
+            print(f"  {scene_id} [{mode}]: finished earlier with the same settings ({part})", flush=True)
+            results.append(done["result"])
+            continue
+        loss_fn = WindowLoss(net, scene, list(ecfg.start_frames), ecfg.window, mode == "positions", device)
+        if surface is None:
+            surface = loss_surface(loss_fn, bounds, ecfg.surface_points) if ecfg.surface_points else []
+        traces = []
+        for k, initial in enumerate(initial_values(ecfg, index)):
+            t0 = time.perf_counter()
+            trace = optimise(loss_fn, bounds, initial, ecfg).as_dict()
+            trace["wall_s"] = time.perf_counter() - t0
+            traces.append(trace)
+            print(f"  {scene_id} [{mode}] start {k + 1}/{ecfg.starts}: {_progress(trace, scene.viscosity)}, "
+                  f"{trace['wall_s']:.1f} s", flush=True)
+        result = {**scene_summary(scene_id, scene.viscosity, traces), "mode": mode,
+                  "surface_min": min(surface, key=lambda p: p[1])[0] if surface else None,
+                  "particles": int(scene.positions.shape[1]), "windows": loss_fn.starts, "surface": surface,
+                  "traces": traces, "wall_s": sum(t["wall_s"] for t in traces)}
+        atomic_write_text(part, json.dumps({"settings": key, "result": result}, indent=1))
+        results.append(result)
+    return results
+
+
+def _progress(trace: dict, true: float) -> str:
+    est = trace["estimate"]
+    if est is None:
+        return f"{trace['status']}: {trace['reason']}"
+    return (f"nu {trace['initial']:.3f} -> {est:.3f} (true {true:.3f}, {100 * _relative(est, true):.1f} %), "
+            f"{trace['evaluations']} evaluations, {trace['status']}")
 
 
 def _cell(value: float | None, digits: int = 3) -> str:
@@ -129,6 +155,8 @@ def table3(results: list[dict], modes: list[str]) -> str:
                   *(f"{_cell(r['std'])} [{_cell(r['min'])}, {_cell(r['max'])}]" for r in mine), ""],
                  [f"Avg. relative error % (ours, {mode})",
                   *(_cell(None if e is None else 100 * e) for e in rel), _cell(None if mean is None else 100 * mean)]]
+        if all(r["surface"] for r in mine):
+            rows.append([f"Loss-surface minimum on the grid (ours, {mode})", *(_cell(r["surface_min"]) for r in mine), ""])
     return tables.markdown(["", *(r["scene"] for r in first), ""], rows)
 
 
@@ -184,18 +212,17 @@ def run(cfg) -> Path:
     for p in net.parameters():  # nu is the only thing optimised
         p.requires_grad_(False)
     out = Paths.from_config(cfg.paths).estimates / tm.label / store.label
-    modes = list(ecfg.gradients)
+    modes, key = list(ecfg.gradients), settings(tm, store, ecfg)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": store.label, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
     with tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
                             tags=tags) as tr:
         start, results = time.perf_counter(), []
-        for mode in modes:
-            print(f"lfcc estimate: {MODE_TITLE[mode]}", flush=True)
-            for index, sid in enumerate(scene_ids):
-                r = estimate_scene(net, store, sid, index, mode, cfg, device)
+        print("lfcc estimate: " + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in modes), flush=True)
+        for index, sid in enumerate(scene_ids):
+            for r in estimate_scene(net, store, sid, index, cfg, device, out / "parts", key):
                 results.append(r)
-                tr.log_metrics({f"{mode}_{sid}_{k}": r[k] for k in ("mean", "relative_error", "diverged")
+                tr.log_metrics({f"{r['mode']}_{sid}_{k}": r[k] for k in ("mean", "relative_error", "diverged")
                                 if r[k] is not None and math.isfinite(r[k])})
         wall_s = time.perf_counter() - start
         text = header(tm, store, cfg, wall_s) + "\n\n" + table3(results, modes)

@@ -16,7 +16,7 @@ from typing import Iterator
 import numpy as np
 import torch
 
-from pipeline.errors import NonFiniteState
+from pipeline.errors import NonFiniteState, UserInputError
 from pipeline.model.integrate import step
 from pipeline.rollout.emitters import Nozzles
 from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
@@ -70,20 +70,45 @@ class _ClampedCorrection(torch.nn.Module):
         return _clamp_norm(self.net(*args, **kwargs), self.limit)
 
 
+def particle_viscosity(spec: SceneSpec, per_body: list[float] | None) -> tuple[np.ndarray, float]:
+    """Each initial particle's viscosity input and the emitted particles' one (Fig. 6: nu set at test time).
+
+    None: the scene's own everywhere; one value: it everywhere; one per body: each body's own, emitted
+    particles the scene's."""
+    own = viscosity_coefficient(asdict(spec))
+    counts = [len(p) for p in spec.body_particles()]
+    if per_body is None:
+        return np.full(sum(counts), own, np.float32), own
+    if len(per_body) == 1:
+        return np.full(sum(counts), per_body[0], np.float32), float(per_body[0])
+    if len(per_body) != len(counts):
+        raise UserInputError(f"rollout.viscosity lists {len(per_body)} values; scene {spec.scene_id} has "
+                             f"{len(counts)} fluid bodies: give one value, or one per body")
+    return np.repeat(np.asarray(per_body, np.float32), counts), own
+
+
 class Rollout:
-    def __init__(self, net, spec: SceneSpec, device, guards: Guards = Guards(), domain_box=None):
+    def __init__(self, net, spec: SceneSpec, device, guards: Guards = Guards(), domain_box=None,
+                 viscosity: list[float] | None = None):
         self.spec, self.device, self.guards = spec, torch.device(device), guards
         self.net = net if guards.max_correction is None else _ClampedCorrection(net, guards.max_correction)
         self.domain = spec.domain()
         points, normals = self.domain.boundary_particles(spec.particle_radius, spec.seed)
         self.box = torch.from_numpy(points).to(self.device)
         self.box_normals = torch.from_numpy(normals).to(self.device)
-        self.viscosity = (torch.tensor(viscosity_coefficient(asdict(spec)), device=self.device)
-                          if net.shape.use_viscosity else None)
+        if viscosity is not None and not net.shape.use_viscosity:
+            raise UserInputError("rollout.viscosity needs a model trained with viscosity as an input "
+                                 "(model.use_viscosity=true, e.g. +experiment=viscosity_small); this one was not")
+        self.initial_viscosity, self.emitted_viscosity = particle_viscosity(
+            spec, None if viscosity is None else [float(v) for v in viscosity])
         self.dt = 1.0 / spec.fps
         self.floor = self.domain.removal_floor()
         self.domain_box = None if domain_box is None else np.asarray(domain_box, dtype=np.float64)
         self.nozzles = Nozzles(spec.emitters, spec.particle_radius, spec.offset)
+
+    def _viscosity(self, nu: np.ndarray) -> torch.Tensor | None:
+        """The network's viscosity input, one per particle; None for a model without it."""
+        return torch.from_numpy(nu[:, None]).to(self.device) if self.net.shape.use_viscosity else None
 
     def _leaving(self, pos: np.ndarray) -> np.ndarray:
         gone = pos[:, 1] < self.floor
@@ -108,12 +133,13 @@ class Rollout:
         pos = torch.from_numpy(np.concatenate([pos0, new_pos]).astype(np.float32)).to(self.device)
         vel = torch.from_numpy(np.concatenate([vel0, new_vel]).astype(np.float32)).to(self.device)
         ids = np.arange(len(pos), dtype=np.int64)
+        nu = np.concatenate([self.initial_viscosity, np.full(len(new_pos), self.emitted_viscosity, np.float32)])
         next_id = len(ids)
         yield Frame(0, 0.0, pos.cpu().numpy(), vel.cpu().numpy(), ids, len(new_pos), ids[:0], 0.0)
         for k in range(1, steps + 1):
             t0 = time.perf_counter()
             if len(pos):
-                pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self.viscosity, dt=self.dt,
+                pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self._viscosity(nu), dt=self.dt,
                                    position_gradients=True)
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
@@ -127,6 +153,7 @@ class Rollout:
             new_pos, new_vel = self.nozzles.due(k * self.dt)
             p, v = np.concatenate([p[~gone], new_pos]), np.concatenate([v[~gone], new_vel])
             ids = np.concatenate([ids[~gone], np.arange(next_id, next_id + len(new_pos))])
+            nu = np.concatenate([nu[~gone], np.full(len(new_pos), self.emitted_viscosity, np.float32)])
             next_id += len(new_pos)
             if gone.any() or len(new_pos):
                 pos, vel = torch.from_numpy(p).to(self.device), torch.from_numpy(v).to(self.device)

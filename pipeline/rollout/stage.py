@@ -65,7 +65,7 @@ class Result:
 def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
          keep: bool = False, density_every: int = 1) -> Result:
     """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised."""
-    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction), rcfg.domain_box)
+    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction), rcfg.domain_box, rcfg.viscosity)
     measures = Measures(sim.domain, spec.particle_radius, density_every)
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
     renderer = (Renderer(sim.domain.meshes(), view_bounds(spec), speed_bound(spec), title)
@@ -119,7 +119,8 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
         result = roll(tm.net.to(device), spec, device, rcfg, steps, out, f"{tm.title} on {spec.scene_id}")
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "scene": spec.scene_id, "steps": steps, "wall_s": result.wall_s,
-                "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction}}
+                "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction},
+                "viscosity": None if rcfg.viscosity is None else list(rcfg.viscosity)}
         spec.save(out / "scene.json")
         atomic_write_text(out / "frames.csv", tables.to_csv(csv_rows(result.rows)))
         atomic_write_text(out / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))
