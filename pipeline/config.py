@@ -465,7 +465,7 @@ class EstimateConfig:
     seed: int = 0
     bounds: list[float] = field(default_factory=lambda: [0.0, 0.5])  # nu = low + (high - low) sigmoid(theta)
     init_range: list[float] = field(default_factory=lambda: [0.01, 0.3])  # initial values, uniform
-    window: int = 5  # learned steps per window, each compared with ground truth (docs/estimate.md: why 5)
+    window: int = 3  # learned steps per window, each compared with ground truth (docs/estimate.md: why 3)
     start_frames: list[int] = field(default_factory=lambda: [0, 10, 20])  # window starts: the motion early on
     iterations: int = 10  # L-BFGS iterations (strong-Wolfe line search) on theta
     lr: float = 1.0

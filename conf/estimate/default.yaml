@@ -6,7 +6,7 @@ starts: 10                 # random initial values per scene, as the paper's Tab
 seed: 0
 bounds: [0.0, 0.5]         # nu = low + (high - low) sigmoid(theta): never outside
 init_range: [0.01, 0.3]    # initial values, uniform: the training data's range
-window: 5                  # learned steps per window compared with ground truth (docs/estimate.md: why 5)
+window: 3                  # learned steps per window compared with ground truth (docs/estimate.md: why 3)
 start_frames: [0, 10, 20]  # the motion early on, where viscosity shapes it
 iterations: 10             # L-BFGS iterations (strong-Wolfe line search) on theta
 lr: 1.0
