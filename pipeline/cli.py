@@ -27,7 +27,7 @@ STAGES: dict[str, Stage] = {
     "groundtruth": Stage("data", "pipeline.groundtruth.stage:run",
                          "stage 2: DFSPH ground truth through SPlisHSPlasH, one process per scene"),
     "shard": Stage("data", "pipeline.store.stage:run", "stage 3: write finished scenes into the versioned zarr store"),
-    "train": Stage("train", "pipeline.train:run", "stage 4: train the network (or an ablation / baseline) on the store"),
+    "train": Stage("train", "pipeline.train.stage:run", "stage 4: train the network (or an ablation / baseline) on the store"),
     "eval": Stage("eval", "pipeline.evaluate.stage:run", "stage 5: Table 1/2 metrics, rollouts and timing for a trained model"),
     "report": Stage("report", "pipeline.report.stage:run",
                     "Table 1/2 (Markdown, LaTeX) from the evaluated runs; +sweep=accuracy_cost: error vs time per frame"),

@@ -15,18 +15,15 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline.errors import ConfigError
+from pipeline.groundtruth import effects, splishsplash
 from pipeline.paths import safe_name
+from pipeline.scenes import containers, shapes
 
-CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
-              "ramp_step", "cylinder")
-SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
-BOUNDARY_METHODS = ("akinci_2012", "koschier_2017", "bender_2019", "nogina_sellan_2026")
-VISCOSITY_METHODS = ("standard", "bender_koschier_2017", "peer_2015", "peer_2016", "takahashi_2015", "weiler_2018")
-SURFACE_TENSION_METHODS = ("becker_2007", "akinci_2013", "he_2014", "jeske_2023", "zorilla_2020")
-VORTICITY_METHODS = ("micropolar_bender_2017", "vorticity_confinement", "liu_2021")
-DRAG_METHODS = ("macklin_2014", "gissler_2017")
-
-
+# the names config values may take, from the modules that implement them
+CONTAINERS = tuple(containers.CONTAINERS)
+SHAPES = shapes.SHAPES
+BOUNDARY_METHODS = tuple(splishsplash.BOUNDARY_METHODS)
+EFFECT_METHODS = {effect: tuple(methods) for effect, (_, methods, _) in effects.EFFECTS.items()}
 
 
 def _choice(key: str, value: Any, allowed) -> None:
@@ -85,7 +82,7 @@ class ViscosityConfig:
     max_error: Optional[float] = None
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.viscosity.method", self.method, VISCOSITY_METHODS)
+        _choice("scene.effects.viscosity.method", self.method, EFFECT_METHODS["viscosity"])
         _range("scene.effects.viscosity.coefficient", self.coefficient, low=0.0)
 
 
@@ -95,7 +92,7 @@ class SurfaceTensionConfig:
     coefficient: float = 0.05
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.surface_tension.method", self.method, SURFACE_TENSION_METHODS)
+        _choice("scene.effects.surface_tension.method", self.method, EFFECT_METHODS["surface_tension"])
         _positive("scene.effects.surface_tension.coefficient", self.coefficient, strict=False)
 
 
@@ -105,7 +102,7 @@ class VorticityConfig:
     coefficient: float = 0.01
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.vorticity.method", self.method, VORTICITY_METHODS)
+        _choice("scene.effects.vorticity.method", self.method, EFFECT_METHODS["vorticity"])
         _positive("scene.effects.vorticity.coefficient", self.coefficient, strict=False)
 
 
@@ -115,7 +112,7 @@ class DragConfig:
     coefficient: float = 0.01
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.drag.method", self.method, DRAG_METHODS)
+        _choice("scene.effects.drag.method", self.method, EFFECT_METHODS["drag"])
         _positive("scene.effects.drag.coefficient", self.coefficient, strict=False)
 
 
@@ -276,6 +273,11 @@ class ModelConfig:
             raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
         _positive("model.particle_radius", self.particle_radius)
         _positive("model.radius_scale", self.radius_scale)
+
+    @property
+    def extent(self) -> float:
+        """Filter ball diameter: 1.5 * 6 * r = 0.225 m for the paper's network."""
+        return self.radius_scale * 6 * self.particle_radius
 
 
 @dataclass

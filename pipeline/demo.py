@@ -7,19 +7,18 @@ from __future__ import annotations
 
 from omegaconf import OmegaConf
 
-from pipeline import config, data, tracking, train
+from pipeline import config, data, tables, tracking
 from pipeline.evaluate import stage as evaluate
 from pipeline.report import stage as report
 from pipeline.store.zarr_store import Store
+from pipeline.train import stage as train_stage
 
 
 def store_table(store: Store) -> str:
     m = store.manifest()["scenes"]
-    lines = ["| scene | split | status | frames | fluid particles | boundary particles |", "|---|---|---|---|---|---|"]
-    for sid, e in sorted(m.items()):
-        lines.append(f"| {sid} | {e['split']} | {e['status']} | {e.get('frames', '–')} | {e.get('particles', '–')} | "
-                     f"{e.get('boundary_particles', '–')} |")
-    return "\n".join(lines)
+    return tables.markdown(["scene", "split", "status", "frames", "fluid particles", "boundary particles"],
+                           [[sid, e["split"], e["status"], e.get("frames"), e.get("particles"),
+                             e.get("boundary_particles")] for sid, e in sorted(m.items())])
 
 
 def experiment_config(experiment: str):
@@ -43,7 +42,7 @@ def run(cfg):
         for name in cfg.experiments:
             print(f"\n== demo: experiment {name}: train, then eval ==")
             variant = experiment_config(name)
-            train.run(variant)
+            train_stage.run(variant)
             evaluate.run(variant)
         report_cfg = OmegaConf.merge(cfg, {"report": {"dataset": f"{cfg.dataset.name}-v{cfg.dataset.version}"}})
         print("\n== demo: report ==")

@@ -80,23 +80,9 @@ _UMASK = _umask()
 
 
 def atomic_write_text(path: Path, text: str, mode: int | None = None) -> None:
-    """Write through a temporary file in the same folder and rename: readers never see half a file.
-
-    The file gets the mode any new file gets (0644 under the usual umask) unless `mode` says otherwise."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the mode any other new file gets
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        if mode is not None:
-            os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """`text` into `path` through atomic_file: readers never see half a file."""
+    with atomic_file(path, mode) as tmp:
+        tmp.write_text(text)
 
 
 def model_dir(cfg, run_name: str | None = None) -> Path:
@@ -106,12 +92,21 @@ def model_dir(cfg, run_name: str | None = None) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_file(path: Path) -> Iterator[Path]:
-    """A temporary path beside `path` for a library to write to; renamed onto `path` when the block ends."""
+def atomic_file(path: Path, mode: int | None = None) -> Iterator[Path]:
+    """The one atomic write: a temporary path beside `path` (same suffix) for any writer (text, numpy, torch,
+    h5py, a figure); when the block ends the file is flushed to disk and renamed onto `path`, so readers
+    never see half a file and a crash leaves the old one. It gets the mode any new file gets (0644 under
+    the usual umask) unless `mode` says otherwise; on an error the temporary file is removed."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_UMASK if mode is None else mode)  # mkstemp makes 0600
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -10,7 +10,8 @@ from conftest import run_lfcc
 from pipeline.evaluate import metrics, protocol
 from pipeline.evaluate.stage import summarize
 from pipeline.model.cconv_net import CConvNet
-from pipeline.model.integrate import DT, GRAVITY, correct, predict
+from pipeline.model.integrate import correct, predict
+from pipeline.scenes.world import GRAVITY
 from pipeline.scenes import containers
 
 from test_train import checkpoint
@@ -31,6 +32,9 @@ class ConstantDelta(CConvNet):
         return d.fill_(math.nan) if self.nan_at is not None and self.calls >= self.nan_at else d
 
 
+DT = 1 / 50  # the scene's frame interval
+
+
 def ballistic_scene(frames=12) -> protocol.Scene:
     """Ground truth made by the learned step's own integrator with Δx = 0, so a zero correction is exact."""
     g = torch.Generator().manual_seed(0)
@@ -38,8 +42,8 @@ def ballistic_scene(frames=12) -> protocol.Scene:
     vel = torch.rand(60, 3, generator=g) - 0.5
     ps, vs = [pos], [vel]
     for _ in range(frames - 1):
-        star, _ = predict(ps[-1], vs[-1])
-        p, v = correct(ps[-1], star, torch.zeros_like(star))
+        star, _ = predict(ps[-1], vs[-1], DT, GRAVITY)
+        p, v = correct(ps[-1], star, torch.zeros_like(star), DT)
         ps.append(p)
         vs.append(v)
     box = torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])

@@ -77,7 +77,7 @@ def test_smoke_sweep_measures_both_kinds_and_plots(tiny_data, tmp_path):
     import numpy as np
 
     from pipeline.evaluate import protocol
-    from pipeline.model.checkpoint import trained_model
+    from pipeline.train.checkpoint import trained_model
     from pipeline.store.zarr_store import Store
 
     _, store = tiny_data

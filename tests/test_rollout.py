@@ -10,9 +10,10 @@ import torch
 
 from conftest import run_lfcc
 from pipeline.errors import NonFiniteState
-from pipeline.model.cconv_net import CConvNet, NetworkShape
+from pipeline.config import ModelConfig
+from pipeline.model.cconv_net import CConvNet
 from pipeline.model.dlf_weights import to_dlf
-from pipeline.model.integrate import GRAVITY
+from pipeline.scenes.world import GRAVITY
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures
 from pipeline.rollout.simulate import Guards, Rollout
@@ -20,7 +21,7 @@ from pipeline.rollout.stage import PRESETS, load_scene
 from pipeline.scenes.spec import Body, Emitter, SceneSpec, validate
 
 EYE = np.eye(3).tolist()
-SMALL = NetworkShape(channels=(4, 4, 4, 3))
+SMALL = ModelConfig(channels=[4, 4, 4, 3])
 
 
 def scene(bodies, container="box", duration=0.2, **kw) -> SceneSpec:
@@ -41,7 +42,7 @@ def zero_net(shape=SMALL) -> CConvNet:
     return net.eval()
 
 
-def lift_net(shape=NetworkShape(), lift=0.05) -> CConvNet:
+def lift_net(shape=None, lift=0.05) -> CConvNet:
     """A model built to fail: a constant correction of `lift` m upwards every step (energy from nowhere)."""
     net = zero_net(shape)
     with torch.no_grad():

@@ -17,7 +17,7 @@ import torch
 
 from conftest import TINY, run_lfcc
 from pipeline.errors import UserInputError
-from pipeline.model.checkpoint import CheckpointError, load_checkpoint, trained_model
+from pipeline.train.checkpoint import CheckpointError, load_checkpoint, trained_model
 from pipeline.store import interchange
 from pipeline.store.dataset import WindowDataset
 from pipeline.store.zarr_store import Store, StoreError

@@ -17,8 +17,9 @@ from pipeline.model.dlf_weights import WeightsError, from_dlf, load_dlf_file, to
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR
 from pipeline.store.dataset import WindowDataset
-from pipeline.model.checkpoint import CheckpointError, load_checkpoint
-from pipeline.train import LOSS_SCALE, lr_factor, sample_loss
+from pipeline.train.checkpoint import CheckpointError, load_checkpoint
+from pipeline.model.loss import batch_loss, window_loss
+from pipeline.train.loop import lr_factor
 
 config.register()
 
@@ -42,14 +43,14 @@ def test_a_few_iterations_decrease_the_loss(tiny_data, tmp_path):
 
     def mean_loss():
         with torch.no_grad():
-            return float(sum(sample_loss(model, s, cfg.train, None) for s in windows)) / len(windows)
+            return float(sum(window_loss(model, s, cfg.train) for s in windows)) / len(windows)
 
     before = mean_loss()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3, eps=1e-6)
     for _ in range(3):
         for s in windows:
             opt.zero_grad()
-            (LOSS_SCALE * sample_loss(model, s, cfg.train, None)).backward()
+            batch_loss(model, [s], cfg.train).backward()
             opt.step()
     assert mean_loss() < 0.8 * before
 

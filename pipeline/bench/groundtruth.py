@@ -13,7 +13,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from pipeline import tracking
+from pipeline import tables, tracking
 from pipeline.bench.timing import machine, write_results
 from pipeline.groundtruth.stage import run_worker
 from pipeline.scenes import sampling
@@ -55,12 +55,9 @@ def effect_costs(base: SceneSpec, solver: dict, out: Path) -> list[dict]:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| effect | method | particles | wall s per simulated s | ratio to no effects |", "|---|---|---|---|---|"]
-    for r in rows:
-        cost = f"{r['wall_s_per_sim_s']:.2f}" if r["wall_s_per_sim_s"] else r["status"]
-        ratio = f"{r['ratio_to_none']:.2f}" if r["ratio_to_none"] else "–"
-        lines.append(f"| {r['effect']} | {r['method']} | {r['particles']} | {cost} | {ratio} |")
-    return "\n".join(lines)
+    return tables.markdown(["effect", "method", "particles", "wall s per simulated s", "ratio to no effects"],
+                           [[r["effect"], r["method"], r["particles"], r["wall_s_per_sim_s"] or r["status"],
+                             r["ratio_to_none"]] for r in rows])
 
 
 def run(cfg) -> Path:

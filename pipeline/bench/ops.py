@@ -9,11 +9,13 @@ import math
 from pathlib import Path
 
 import torch
+from torch import nn
 
-from pipeline import tracking
+from pipeline import tables, tracking
 from pipeline.bench.timing import machine, median_ms, write_results
-from pipeline.model.cconv_net import CConvNet, NetworkShape
-from pipeline.ops import cconv_apply, cconv_geometry, radius_search
+from pipeline.config import ModelConfig
+from pipeline.model.cconv_net import CConvNet, StepGeometry
+from pipeline.ops import Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
 
 SPACING = 0.05
 
@@ -44,85 +46,89 @@ def bench_scene(n_fluid: int, particle_radius: float = 0.025, seed: int = 0):
     return pos, vel, box, normals
 
 
-class Open3DNetwork:
-    """The same network on Open3D's layers, searching per convolution as the reference (DLF) does."""
+class Open3DConv(nn.Module):
+    """Open3D's ContinuousConv as a CConvNet layer, on the neighbour lists of the geometry it is given."""
 
-    def __init__(self, net: CConvNet):
-        import open3d.ml.torch as ml3d
+    def __init__(self, ml3d, in_channels: int, out_channels: int, shape: ModelConfig):
+        super().__init__()
+        self.in_channels, self.out_channels, self.extent = in_channels, out_channels, shape.extent
+        self.window = poly6 if shape.window == "poly6" else None
+        self.layer = ml3d.layers.ContinuousConv(
+            in_channels=in_channels, filters=out_channels, kernel_size=list(shape.kernel_size),
+            align_corners=shape.align_corners, coordinate_mapping=shape.mapping, interpolation=shape.interpolation,
+            normalize=shape.normalize, radius_search_ignore_query_points=True, window_function=self.window)
 
-        self.ml3d, self.net, self.shape = ml3d, net, net.shape
-
-        def window(r_sqr):
-            return torch.clamp((1 - r_sqr) ** 3, 0, 1)
-
-        self.window = window if net.shape.window == "poly6" else None
-        self.layers = {}
-        for name in ("conv0_obstacle", "conv0_fluid", "conv1", "conv2", "conv3"):
-            ours = getattr(net, name)
-            layer = ml3d.layers.ContinuousConv(
-                in_channels=ours.in_channels, filters=ours.out_channels, kernel_size=list(ours.options.kernel_size),
-                align_corners=ours.options.align_corners, coordinate_mapping=ours.options.mapping,
-                interpolation=ours.options.interpolation, normalize=ours.options.normalize,
-                radius_search_ignore_query_points=True, window_function=self.window)
-            with torch.no_grad():
-                layer.kernel.copy_(ours.kernel)
-                layer.bias.copy_(ours.bias)
-            self.layers[name] = layer
-
-    def conv(self, name, feats, inp, out):
-        return self.layers[name](feats, inp, out, extents=self.shape.extent)
-
-    def __call__(self, pos, vel, box, normals):
-        n = self.net
-        f = torch.cat([torch.ones_like(pos[:, :1]), vel], 1)
-        h0 = torch.cat([self.conv("conv0_obstacle", normals, box, pos), self.conv("conv0_fluid", f, pos, pos),
-                        n.dense0_fluid(f)], 1)
-        a0 = torch.relu(h0)
-        h1 = self.conv("conv1", a0, pos, pos) + n.dense1(a0)
-        a1 = torch.relu(h1)
-        h2 = self.conv("conv2", a1, pos, pos) + n.dense2(a1) + h1
-        a2 = torch.relu(h2)
-        return (self.conv("conv3", a2, pos, pos) + n.dense3(a2)) / 128
-
-    def search(self, points, queries, radius):
-        return self.ml3d.layers.FixedRadiusSearch(return_distances=True, ignore_query_point=True)(
-            points, queries, radius)
-
-    def layer_with_neighbors(self, name, feats, inp, out, nb):
-        importance = self.window(nb.sqdist / (0.5 * self.shape.extent) ** 2) if self.window else None
-        return self.layers[name](feats, inp, out, extents=self.shape.extent,
-                                 user_neighbors_index=nb.index.to(torch.int32),
-                                 user_neighbors_row_splits=nb.row_splits, user_neighbors_importance=importance)
+    def forward(self, inp_features, inp_positions, out_positions, geometry: Geometry):
+        nb = geometry.neighbors
+        importance = self.window(nb.sqdist / (0.5 * self.extent) ** 2) if self.window else None
+        return self.layer(inp_features, inp_positions, out_positions, extents=self.extent,
+                          user_neighbors_index=nb.index.to(torch.int32), user_neighbors_row_splits=nb.row_splits,
+                          user_neighbors_importance=importance)
 
 
-def open3d_network(net: CConvNet):
+def poly6(r_sqr):
+    return torch.clamp((1 - r_sqr) ** 3, 0, 1)
+
+
+class Open3DNetwork(CConvNet):
+    """The same network (CConvNet's forward, weights copied from `net`) on Open3D's layers and its
+    FixedRadiusSearch: one search per point-set pair per step, as ours."""
+
+    def __init__(self, ml3d, net: CConvNet):
+        super().__init__(net.shape, conv_factory=lambda cin, cout: Open3DConv(ml3d, cin, cout, net.shape))
+        self.radius_search = ml3d.layers.FixedRadiusSearch(return_distances=True, ignore_query_point=True)
+        with torch.no_grad():
+            for name, module in net.named_children():
+                if name in LAYERS:
+                    getattr(self, name).layer.kernel.copy_(module.kernel)
+                    getattr(self, name).layer.bias.copy_(module.bias)
+                else:
+                    getattr(self, name).load_state_dict(module.state_dict())
+
+    def search(self, points, queries, radius: float) -> Neighbors:
+        found = self.radius_search(points, queries, radius)
+        return Neighbors(found.neighbors_row_splits, found.neighbors_index.long(), found.neighbors_distance)
+
+    def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
+        """Neighbour lists only: Open3D's layers map them to filter taps themselves."""
+        radius = 0.5 * self.shape.extent
+        return StepGeometry(Geometry(self.search(pos, pos, radius), None, None),
+                            Geometry(self.search(box, pos, radius), None, None))
+
+
+def open3d_network(net: CConvNet) -> Open3DNetwork | None:
+    """The Open3D variant of `net`, or None where Open3D is not installed."""
     try:
-        return Open3DNetwork(net)
+        import open3d.ml.torch as ml3d
     except ImportError:
         return None
+    return Open3DNetwork(ml3d, net)
 
 
 LAYERS = ("conv0_obstacle", "conv0_fluid", "conv1", "conv2", "conv3")
 
 
-def layer_inputs(net, pos, vel, box, normals):
-    """Inputs of each convolution as the network sees them."""
-    with torch.no_grad():
-        f = torch.cat([torch.ones_like(pos[:, :1]), vel], 1)
-        g = net.geometry(pos, box)
-        h0 = torch.relu(torch.cat([net.conv0_obstacle(normals, box, pos, geometry=g.boundary),
-                                   net.conv0_fluid(f, pos, pos, geometry=g.fluid), net.dense0_fluid(f)], 1))
-        h1 = net.conv1(h0, pos, pos, geometry=g.fluid) + net.dense1(h0)
-        h2 = torch.relu(net.conv2(torch.relu(h1), pos, pos, geometry=g.fluid) + net.dense2(torch.relu(h1)) + h1)
-    return {"conv0_obstacle": (normals, box, g.boundary), "conv0_fluid": (f, pos, g.fluid),
-            "conv1": (h0, pos, g.fluid), "conv2": (torch.relu(h1), pos, g.fluid), "conv3": (h2, pos, g.fluid)}
+def layer_inputs(net: CConvNet, pos, vel, box, normals) -> dict[str, tuple]:
+    """(features, input positions, geometry) of each convolution as the network's forward calls it."""
+    inputs, hooks = {}, []
+    for name in LAYERS:
+        def record(module, args, kwargs, name=name):
+            inputs[name] = (args[0], args[1], kwargs["geometry"])
+        hooks.append(getattr(net, name).register_forward_pre_hook(record, with_kwargs=True))
+    try:
+        with torch.no_grad():
+            net(pos, vel, box, normals)
+    finally:
+        for h in hooks:
+            h.remove()
+    return inputs
 
 
 def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_reference: bool) -> dict:
     torch.manual_seed(0)
     pos, vel, box, normals = bench_scene(n_fluid)
-    net = CConvNet(NetworkShape())
-    ref_net = CConvNet(NetworkShape(), backend="torch")
+    net = CConvNet()
+    ref_net = CConvNet(backend="torch")
     ref_net.load_state_dict(net.state_dict())
     o3d = open3d_network(net) if with_open3d else None
     R = 0.5 * net.shape.extent
@@ -138,7 +144,7 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
         row["search_ms"]["torch"] = t(lambda: radius_search(pos, pos, R, True, backend="torch"))
     g = net.geometry(pos, box)
     row["geometry_ms"] = {"ours_fluid": t(lambda: cconv_geometry(pos, pos, net.shape.extent, g.fluid.neighbors,
-                                                                net.shape.options))}
+                                                                net.options))}
     inputs = layer_inputs(net, pos, vel, box, normals)
     row["layers"] = {}
     for name in LAYERS:
@@ -163,11 +169,11 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
         if o3d:
             def o3d_fwd():
                 with torch.no_grad():
-                    o3d.layer_with_neighbors(name, feats, inp, pos, geo.neighbors)
+                    getattr(o3d, name)(feats, inp, pos, geometry=geo)
 
             def o3d_fb():
                 f = feats.detach().requires_grad_()
-                o3d.layer_with_neighbors(name, f, inp, pos, geo.neighbors).sum().backward()
+                getattr(o3d, name)(f, inp, pos, geometry=geo).sum().backward()
             entry["open3d_forward_ms"], entry["open3d_fwd_bwd_ms"] = t(o3d_fwd), t(o3d_fb)
         row["layers"][name] = entry
 
@@ -203,30 +209,25 @@ def ratio(row: dict, table: str, ours: str = "ours", other: str = "open3d"):
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| fluid | boundary | threads | search ours / O3D / torch (ms) | frame fwd ours / O3D / torch (ms) | "
-             "frame fwd+bwd ours / ours+pos / O3D (ms) | fwd ratio | fwd+bwd ratio | search ratio |",
-             "|---|---|---|---|---|---|---|---|---|"]
-
-    def fmt(d, *keys):
+    def times(d, *keys):
         return " / ".join(f"{d[k]:.1f}" if k in d else "–" for k in keys)
 
-    def fr(x):
-        return f"{x:.3f}" if x is not None else "–"
+    def ratio3(x):
+        return None if x is None else f"{x:.3f}"
 
-    for r in rows:
-        lines.append(
-            f"| {r['fluid']} | {r['boundary']} | {r['threads']} | {fmt(r['search_ms'], 'ours', 'open3d', 'torch')} | "
-            f"{fmt(r['frame_forward_ms'], 'ours', 'open3d', 'torch')} | "
-            f"{fmt(r['frame_fwd_bwd_ms'], 'ours', 'ours_with_position_grads', 'open3d')} | "
-            f"{fr(ratio(r, 'frame_forward_ms'))} | {fr(ratio(r, 'frame_fwd_bwd_ms'))} | {fr(ratio(r, 'search_ms'))} |")
-    lines += ["", "| fluid | layer | shape | fwd ours / O3D / torch (ms) | fwd+bwd ours / O3D (ms) |",
-              "|---|---|---|---|---|"]
-    for r in rows:
-        for name, e in r["layers"].items():
-            lines.append(f"| {r['fluid']} | {name} | {e['shape']} | "
-                         f"{fmt(e, 'ours_forward_ms', 'open3d_forward_ms', 'torch_forward_ms')} | "
-                         f"{fmt(e, 'ours_fwd_bwd_ms', 'open3d_fwd_bwd_ms')} |")
-    return "\n".join(lines)
+    frames = tables.markdown(
+        ["fluid", "boundary", "threads", "search ours / O3D / torch (ms)", "frame fwd ours / O3D / torch (ms)",
+         "frame fwd+bwd ours / ours+pos / O3D (ms)", "fwd ratio", "fwd+bwd ratio", "search ratio"],
+        [[r["fluid"], r["boundary"], r["threads"], times(r["search_ms"], "ours", "open3d", "torch"),
+          times(r["frame_forward_ms"], "ours", "open3d", "torch"),
+          times(r["frame_fwd_bwd_ms"], "ours", "ours_with_position_grads", "open3d"),
+          ratio3(ratio(r, "frame_forward_ms")), ratio3(ratio(r, "frame_fwd_bwd_ms")), ratio3(ratio(r, "search_ms"))]
+         for r in rows])
+    layers = tables.markdown(
+        ["fluid", "layer", "shape", "fwd ours / O3D / torch (ms)", "fwd+bwd ours / O3D (ms)"],
+        [[r["fluid"], name, e["shape"], times(e, "ours_forward_ms", "open3d_forward_ms", "torch_forward_ms"),
+          times(e, "ours_fwd_bwd_ms", "open3d_fwd_bwd_ms")] for r in rows for name, e in r["layers"].items()])
+    return f"{frames}\n\n{layers}"
 
 
 def run(cfg) -> Path:

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from pipeline.bench.timing import median_ms, timings_ms
 from pipeline.evaluate import metrics
-from pipeline.model.integrate import correct, predict, step
+from pipeline.model.integrate import correct, finite, predict, step, steps
 from pipeline.scenes import containers
 from pipeline.scenes.spec import viscosity_coefficient
 from pipeline.store.zarr_store import Store, step_constants
@@ -70,7 +70,8 @@ class Stepper:
 
     def __init__(self, model, scene: Scene, device):
         self.model, self.scene, self.device = model, scene, device
-        self.viscosity = (torch.tensor(scene.viscosity, device=device) if model.shape.use_viscosity else None)
+        uses_viscosity = model is not None and model.shape.use_viscosity
+        self.viscosity = torch.tensor(scene.viscosity, device=device) if uses_viscosity else None
 
     def __call__(self, pos, vel):
         p, v, _ = step(self.model, pos, vel, self.scene.box, self.scene.box_normals, self.viscosity,
@@ -91,15 +92,14 @@ class GravityOnly(Stepper):
     """The baseline with no network: the step's integrator alone (Δx = 0), what a model must beat."""
 
     def __init__(self, scene: Scene, device):
-        self.scene, self.device = scene, device
+        super().__init__(None, scene, device)
+
+    def search(self, pos, vel):
+        raise TypeError("the gravity-only baseline has no network and so no neighbour search to time")
 
     def __call__(self, pos, vel):
         pos_star, _ = predict(pos, vel, self.scene.dt, self.scene.gravity)
         return correct(pos, pos_star, torch.zeros_like(pos_star), self.scene.dt)
-
-
-def _finite(*tensors: torch.Tensor) -> bool:
-    return all(bool(torch.isfinite(t).all()) for t in tensors)
 
 
 @torch.no_grad()
@@ -112,9 +112,8 @@ def two_step_errors(stepper: Stepper, frames: list[int], horizons: list[int] = (
         pos, vel = scene.state(f, stepper.device)
         row = {"scene": scene.scene_id, "frame": f}
         last = min(max([2, *further]), scene.num_frames - 1 - f)
-        for k in range(1, last + 1):
-            pos, vel = stepper(pos, vel)
-            if not _finite(pos, vel):  # a diverged step: nan from here on, not stepped from
+        for k, (pos, vel) in enumerate(steps(stepper, pos, vel, last), 1):
+            if not finite(pos, vel):  # a diverged step: nan from here on, not stepped from
                 break
             if k in (1, 2) or k in further:
                 row["n1_mm" if k == 1 else "n2_mm" if k == 2 else f"h{k}_mm"] = metrics.mean_distance_mm(
@@ -147,7 +146,7 @@ def rollout(stepper: Stepper, cloud_every: int, horizons: list[int]) -> tuple[li
         pos, vel = stepper(pos, vel)
         stepper.sync()
         step_ms.append(1e3 * (time.perf_counter() - t0))
-        if not _finite(pos, vel):
+        if not finite(pos, vel):
             return rows, k, step_ms
         gt_pos, gt_vel = scene.state(k, stepper.device)
         ke_pred, ke_gt = metrics.kinetic_energy(vel), metrics.kinetic_energy(gt_vel)

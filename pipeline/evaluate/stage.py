@@ -18,7 +18,7 @@ from pipeline import tables, tracking
 from pipeline.bench.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
-from pipeline.model.checkpoint import TrainedModel, load_model
+from pipeline.train.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.store.zarr_store import Store

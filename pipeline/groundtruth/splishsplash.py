@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.groundtruth import effects as fx
+from pipeline.scenes.world import GRAVITY
 
 BOUNDARY_METHODS = {"akinci_2012": 0, "koschier_2017": 1, "bender_2019": 2, "nogina_sellan_2026": 3}
 EFFECT_GETTERS = {"viscosity": "getViscosityMethod", "surface_tension": "getSurfaceTensionMethod",
@@ -34,7 +35,6 @@ EFFECT_OBJECTS = {"viscosity": "getViscosityBase", "surface_tension": "getSurfac
                   "vorticity": "getVorticityBase", "drag": "getDragBase"}
 FAR_AWAY = 1000.0  # where the placeholder blocks are created before the real particles are written
 TIME_TOLERANCE = 1e-5  # the solver's clock is float32
-GRAVITY = 9.81  # m/s^2, along -y
 MIN_PARTICLES = 8  # the smallest lattice block the solver fills (2 x 2 x 2)
 PAST_THE_END = 1e9  # a clock value past any stopAt
 FRAME_FIELDS = ("position", "velocity")  # what a stored frame holds
@@ -114,7 +114,7 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
             "cflMethod": 0 if fixed else 1, "cflFactor": solver_cfg.cfl_factor,
             "cflMaxTimeStepSize": solver_cfg.dt if fixed else solver_cfg.cfl_max_dt,
             "timeStepSize": solver_cfg.dt, "stopAt": stop_time(spec),
-            "gravitation": [0, -GRAVITY, 0], "enableVTKExport": False, "enablePartioExport": False,
+            "gravitation": list(GRAVITY), "enableVTKExport": False, "enablePartioExport": False,
             "enableRigidBodyExport": False, "enableStateExport": False,
             # 2.19 reads the pressure solver's settings only here (a "Simulation" block is ignored)
             "DFSPH": {"maxError": solver_cfg.max_error, "maxErrorV": solver_cfg.max_error_v,

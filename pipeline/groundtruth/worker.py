@@ -26,9 +26,10 @@ import numpy as np
 
 from pipeline.groundtruth import effects as fx
 from pipeline.groundtruth import splishsplash as sph
-from pipeline.paths import atomic_write_text
+from pipeline.paths import atomic_file, atomic_write_text
 from pipeline.scenes import containers
 from pipeline.scenes.spec import SceneSpec, validate
+from pipeline.scenes.world import GRAVITY
 
 ARRAYS = ("positions", "velocities", "density", "boundary_points", "boundary_normals")
 
@@ -46,7 +47,7 @@ class BlowUp(Exception):
 
 def energy_per_mass(pos: np.ndarray, vel: np.ndarray, floor: float) -> float:
     """Mean kinetic + potential energy per unit mass (J/kg), heights from the container's lowest point."""
-    return float(0.5 * (vel.astype(np.float64) ** 2).sum(1).mean() + sph.GRAVITY * (pos[:, 1] - floor).mean())
+    return float(0.5 * (vel.astype(np.float64) ** 2).sum(1).mean() - GRAVITY[1] * (pos[:, 1] - floor).mean())
 
 
 def check_frame(k: int, t: float, state: dict, container, radius: float, solver, initial_energy: float) -> float:
@@ -66,9 +67,8 @@ def check_frame(k: int, t: float, state: dict, container, radius: float, solver,
 
 
 def save_array(path: Path, a: np.ndarray) -> None:
-    tmp = path.with_suffix(".tmp.npy")
-    np.save(tmp, a)
-    tmp.replace(path)
+    with atomic_file(path) as tmp:
+        np.save(tmp, a)
 
 
 def unsupported(spec: SceneSpec) -> str | None:
@@ -165,8 +165,8 @@ def simulate(job: Path) -> dict:
     for name in ARRAYS:
         save_array(job / f"{name}.npy", out[name])
     if rec.solver_state:
-        np.savez(job / "solver_state.tmp.npz", **rec.solver_state)
-        (job / "solver_state.tmp.npz").replace(job / "solver_state.npz")
+        with atomic_file(job / "solver_state.npz") as tmp:
+            np.savez(tmp, **rec.solver_state)
     compression = np.clip(out["density"][1:] / spec.density - 1, 0, None).mean(1)
     return {"status": "ok", "scene_id": spec.scene_id, "particles": n, "frames": frames,
             "boundary_particles": len(points), "solver_s": solver_s, "setup_s": float(stamps[1] - start),

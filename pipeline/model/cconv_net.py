@@ -5,36 +5,19 @@ convolutions share the fluid->fluid geometry, the boundary convolution has its o
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
 
+from pipeline.config import ModelConfig
 from pipeline.ops import ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search
 
 
-@dataclass(frozen=True)
-class NetworkShape:
-    kernel_size: tuple[int, int, int] = (4, 4, 4)
-    channels: tuple[int, int, int, int] = (32, 64, 64, 3)
-    particle_radius: float = 0.025
-    radius_scale: float = 1.5
-    interpolation: str = "linear"
-    mapping: str = "ball_to_cube_volume_preserving"
-    align_corners: bool = True
-    window: str = "poly6"
-    normalize: bool = False
-    use_viscosity: bool = False
-
-    @property
-    def extent(self) -> float:
-        """Filter ball diameter: 1.5 * 6 * r = 0.225 m for the paper's network."""
-        return self.radius_scale * 6 * self.particle_radius
-
-    @property
-    def options(self) -> ConvOptions:
-        return ConvOptions(self.kernel_size, self.interpolation, self.mapping, self.align_corners, self.window,
-                           self.normalize)
+def conv_options(shape: ModelConfig) -> dict:
+    """The convolution options of a model config, by name: ConvOptions' fields are ContinuousConv's
+    keyword arguments and ModelConfig's keys."""
+    return {f.name: getattr(shape, f.name) for f in fields(ConvOptions)}
 
 
 @dataclass
@@ -53,14 +36,18 @@ def xavier_linear(cin: int, cout: int) -> nn.Linear:
 class CConvNet(nn.Module):
     """Δx = net(x*, v*) for the fluid particles given the static boundary particles."""
 
-    def __init__(self, shape: NetworkShape = NetworkShape(), conv_factory=None, backend: str = "auto"):
+    def __init__(self, shape: ModelConfig | None = None, conv_factory=None, backend: str = "auto"):
+        """shape: the network's config (the paper's when None); conv_factory(cin, cout) -> a convolution layer
+        (PCNN, Open3D's) in place of ContinuousConv, called as conv(features, inp_positions, out_positions,
+        geometry=...)."""
         super().__init__()
+        shape = shape or ModelConfig()
         self.shape, self.backend = shape, backend
+        self.options = ConvOptions(**conv_options(shape))
         c0, c1, c2, c3 = shape.channels
         fluid_in = 5 if shape.use_viscosity else 4
-        conv = conv_factory or (lambda cin, cout: ContinuousConv(
-            cin, cout, shape.kernel_size, shape.extent, shape.interpolation, shape.mapping, shape.align_corners,
-            shape.window, shape.normalize, backend=backend))
+        conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=shape.extent, backend=backend,
+                                                                 **conv_options(shape)))
         self.conv0_obstacle = conv(3, c0)
         self.conv0_fluid = conv(fluid_in, c0)
         self.dense0_fluid = xavier_linear(fluid_in, c0)
@@ -75,7 +62,7 @@ class CConvNet(nn.Module):
                 radius_search(box, pos, radius, ignore_query_point=True, backend=self.backend))
 
     def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
-        opts = self.shape.options
+        opts = self.options
         nb_fluid, nb_box = self.neighbor_search(pos, box)
         return StepGeometry(cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend),
                             cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))

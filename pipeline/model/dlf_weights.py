@@ -12,8 +12,9 @@ from pathlib import Path
 import torch
 
 from pipeline.errors import UserInputError
+from pipeline.scenes import world
 
-GRAVITY = torch.tensor([0.0, -9.81, 0.0])
+GRAVITY = torch.tensor(world.GRAVITY)  # the reference's weights file stores it
 CONVS = ("conv0_fluid", "conv0_obstacle", "conv1", "conv2", "conv3")
 
 

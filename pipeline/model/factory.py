@@ -1,24 +1,31 @@
 """Build the configured model (ModelConfig -> network)."""
 from __future__ import annotations
 
-import torch
+from dataclasses import fields
 
+import torch
+from omegaconf import OmegaConf
+
+from pipeline.config import ModelConfig
 from pipeline.errors import ConfigError
-from pipeline.model.cconv_net import CConvNet, NetworkShape
+from pipeline.model.cconv_net import CConvNet
 from pipeline.model.pcnn import PCNNConv
 
 
-def network_shape(model_cfg) -> NetworkShape:
-    m = model_cfg
-    return NetworkShape(tuple(m.kernel_size), tuple(m.channels), m.particle_radius, m.radius_scale, m.interpolation,
-                        m.mapping, m.align_corners, m.window, m.normalize, m.use_viscosity)
+def model_config(model_cfg) -> ModelConfig:
+    """A composed or stored model config (a DictConfig, e.g. a checkpoint's) as the ModelConfig it describes;
+    keys it lacks take their defaults."""
+    if isinstance(model_cfg, ModelConfig):
+        return model_cfg
+    given = OmegaConf.to_container(model_cfg, resolve=True) if OmegaConf.is_config(model_cfg) else dict(model_cfg)
+    return ModelConfig(**{f.name: given[f.name] for f in fields(ModelConfig) if f.name in given})
 
 
 def build_model(model_cfg) -> CConvNet:
-    shape = network_shape(model_cfg)
-    if model_cfg.name == "pcnn":
-        window = model_cfg.window == "poly6"
-        return CConvNet(shape, conv_factory=lambda cin, cout: PCNNConv(cin, cout, shape.extent, model_cfg.pcnn_hidden,
+    shape = model_config(model_cfg)
+    if shape.name == "pcnn":
+        window = shape.window == "poly6"
+        return CConvNet(shape, conv_factory=lambda cin, cout: PCNNConv(cin, cout, shape.extent, shape.pcnn_hidden,
                                                                       window))
     return CConvNet(shape)
 

@@ -1,16 +1,13 @@
 """The step of eqs. 10-14: midpoint prediction, network correction, velocity update.
 
-DT and GRAVITY are the paper's (50 Hz frames, g = 9.81 m/s^2 along -y); train and eval pass the
-data set's own frame interval and gravity (pipeline.store.zarr_store.step_constants)."""
+Every step takes its data set's frame interval `dt` and gravity (pipeline.store.zarr_store.step_constants;
+a rollout's scene spec): there are no defaults to forget."""
 from __future__ import annotations
 
 import torch
 
-GRAVITY = (0.0, -9.81, 0.0)
-DT = 1.0 / 50
 
-
-def predict(pos: torch.Tensor, vel: torch.Tensor, dt: float = DT, gravity=GRAVITY):
+def predict(pos: torch.Tensor, vel: torch.Tensor, dt: float, gravity):
     """x*, v* of eqs. 10-11."""
     g = torch.as_tensor(gravity, dtype=pos.dtype, device=pos.device)
     vel_star = vel + dt * g
@@ -18,14 +15,13 @@ def predict(pos: torch.Tensor, vel: torch.Tensor, dt: float = DT, gravity=GRAVIT
     return pos_star, vel_star
 
 
-def correct(pos: torch.Tensor, pos_star: torch.Tensor, delta: torch.Tensor, dt: float = DT):
+def correct(pos: torch.Tensor, pos_star: torch.Tensor, delta: torch.Tensor, dt: float):
     """x^{n+1}, v^{n+1} of eqs. 13-14."""
     new_pos = pos_star + delta
     return new_pos, (new_pos - pos) / dt
 
 
-def step(net, pos, vel, box, box_normals, viscosity=None, dt: float = DT, gravity=GRAVITY,
-         position_gradients: bool = True):
+def step(net, pos, vel, box, box_normals, viscosity, dt: float, gravity, position_gradients: bool = True):
     """One learned step; returns (x^{n+1}, v^{n+1}, fluid neighbour counts at x*)."""
     pos_star, vel_star = predict(pos, vel, dt, gravity)
     if not position_gradients:  # the reference's behaviour: no gradient through the convolution geometry
@@ -36,3 +32,31 @@ def step(net, pos, vel, box, box_normals, viscosity=None, dt: float = DT, gravit
     delta = net(pos_star_net, vel_star, box, box_normals, viscosity, geometry=geometry)
     new_pos, new_vel = correct(pos, pos_star, delta, dt)
     return new_pos, new_vel, geometry.fluid.neighbors.counts
+
+
+def finite(*tensors: torch.Tensor) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+def steps(step_fn, pos, vel, count: int):
+    """Roll step_fn(pos, vel) -> (pos, vel, ...) on `count` times, each step from the last one's prediction
+    (step 2 of the paper's protocol and loss from step 1's): yields each step's result, and ends after a step
+    whose positions or velocities are not finite (no neighbour search on non-finite positions)."""
+    for _ in range(count):
+        out = step_fn(pos, vel)
+        yield out
+        pos, vel = out[0], out[1]
+        if not finite(pos, vel):
+            return
+
+
+def window_steps(net, window: dict, position_gradients: bool = True) -> list[tuple]:
+    """The two steps of a training or validation window (n -> n+1 -> n+2): [(x, v, counts), ...], one entry
+    only when step 1 went non-finite. The window carries pos0, vel0, box, box_normals, dt, gravity and, for a
+    network that takes it, viscosity."""
+    viscosity = window["viscosity"] if net.shape.use_viscosity else None
+
+    def one(pos, vel):
+        return step(net, pos, vel, window["box"], window["box_normals"], viscosity, window["dt"], window["gravity"],
+                    position_gradients)
+    return list(steps(one, window["pos0"], window["vel0"], 2))

@@ -1,7 +1,11 @@
-"""The loss of eqs. 16-17 (NOTES §4)."""
+"""The loss of eqs. 16-17 (NOTES §4) over the two steps of a window."""
 from __future__ import annotations
 
 import torch
+
+from pipeline.model.integrate import window_steps
+
+LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
 
 
 def position_loss(pred: torch.Tensor, target: torch.Tensor, neighbor_counts: torch.Tensor, gamma: float = 0.5,
@@ -12,3 +16,19 @@ def position_loss(pred: torch.Tensor, target: torch.Tensor, neighbor_counts: tor
         return torch.sqrt(err + 1e-9).mean()
     phi = torch.exp(-neighbor_counts.to(pred.dtype) / neighbor_scale)
     return (phi * (err + 1e-9) ** (gamma / 2)).mean()
+
+
+def window_loss(net, window: dict, tcfg) -> torch.Tensor:
+    """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction; nan when step 1 diverged. tcfg gives
+    loss_gamma, neighbor_scale, naive_loss and position_gradients (TrainConfig)."""
+    kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
+    predicted = window_steps(net, window, tcfg.position_gradients)
+    if len(predicted) < 2:  # a diverged step 1: report it as a non-finite loss
+        return predicted[0][0].new_tensor(float("nan"))
+    (p1, _, n1), (p2, _, n2) = predicted
+    return 0.5 * position_loss(p1, window["pos1"], n1, **kw) + 0.5 * position_loss(p2, window["pos2"], n2, **kw)
+
+
+def batch_loss(net, batch: list[dict], tcfg) -> torch.Tensor:
+    """The training objective: LOSS_SCALE times the mean window loss over the batch."""
+    return LOSS_SCALE * sum(window_loss(net, w, tcfg) for w in batch) / len(batch)

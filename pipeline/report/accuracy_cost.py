@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from pipeline import tables
+from pipeline.paths import atomic_file
 
 ERROR_KEY = "n2_mm"  # the paper's n+2: the plotted error
 
@@ -134,9 +135,7 @@ def save(fig, path: Path) -> Path:
     """Write a figure atomically and close it."""
     import matplotlib.pyplot as plt
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
-    tmp.replace(path)
     return path

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
 from pipeline.bench.timing import machine
 from pipeline.groundtruth.stage import run_worker
@@ -78,14 +77,14 @@ def learned_times(job: Path, spec: SceneSpec, repeats: int, threads: int) -> lis
     from pipeline.evaluate.protocol import WARMUP, Scene, Stepper
     from pipeline.bench.timing import timings_ms
     from pipeline.model.factory import build_model
-    from pipeline.model.integrate import GRAVITY
+    from pipeline.scenes.world import GRAVITY
 
     container = containers.get(spec.container)
     points, normals = boundary.sample_surface(*container.mesh(), spec.particle_radius, spec.seed)
     pos, vel = np.load(job / "positions.npy")[-1:], np.load(job / "velocities.npy")[-1:]
     scene = Scene(spec.scene_id, pos, vel, torch.from_numpy(points), torch.from_numpy(normals), 0.0, container,
                   spec.particle_radius, 1.0 / spec.fps, GRAVITY)
-    net = build_model(OmegaConf.structured(ModelConfig())).eval()
+    net = build_model(ModelConfig()).eval()
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:

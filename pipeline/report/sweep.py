@@ -36,7 +36,7 @@ from pipeline.bench.timing import machine
 from pipeline.config import SolverConfig
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.stage import finished, job_key, run_worker
-from pipeline.model.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
+from pipeline.train.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
 from pipeline.paths import Paths, atomic_write_text, model_dir, safe_name
 from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec

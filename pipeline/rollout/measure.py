@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from pipeline.evaluate import metrics
-from pipeline.model.integrate import GRAVITY
+from pipeline.scenes.world import GRAVITY
 from pipeline.rollout.simulate import SHOWN_IDS as SHOWN, Frame
 
 G = -GRAVITY[1]

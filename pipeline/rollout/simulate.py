@@ -20,6 +20,7 @@ from pipeline.errors import NonFiniteState
 from pipeline.model.integrate import step
 from pipeline.rollout.emitters import Nozzles
 from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
+from pipeline.scenes.world import GRAVITY
 
 SHOWN_IDS = 10  # particle ids named in a message
 
@@ -114,7 +115,7 @@ class Rollout:
             t0 = time.perf_counter()
             if len(pos):
                 pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self.viscosity, dt=self.dt,
-                                   position_gradients=True)
+                                   gravity=GRAVITY, position_gradients=True)
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
             step_s = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """`lfcc rollout`: the learned simulator on one scene, measured, exported and rendered.
 
 rollout.scene is a SceneSpec JSON or a preset name (conf/rollout/scenes/); the model is
-rollout.checkpoint (model.checkpoint.load_model). Outputs go to
+rollout.checkpoint (pipeline.train.checkpoint.load_model). Outputs go to
 <paths.rollouts>/<model label>/<scene id>/ (frames.csv, summary.json, the exports, png/,
 rollout.gif) and to an MLflow rollout run nested under the model's training run. With
 `+suite=...` the stage runs the stability suite instead (pipeline.rollout.stability).
@@ -20,7 +20,7 @@ from tqdm import tqdm
 from pipeline import tables, tracking
 from pipeline.bench.timing import machine
 from pipeline.errors import NonFiniteState, UserInputError
-from pipeline.model.checkpoint import load_model
+from pipeline.train.checkpoint import load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import CONF_DIR, Paths, atomic_write_text
 from pipeline.rollout.export import Exporter

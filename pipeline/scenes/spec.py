@@ -15,8 +15,6 @@ from pipeline.paths import atomic_write_text, safe_name
 from pipeline.scenes import domain, shapes
 
 FORMAT, VERSION = "lfcc.scene", 1
-EFFECTS = {"viscosity": config.VISCOSITY_METHODS, "surface_tension": config.SURFACE_TENSION_METHODS,
-           "vorticity": config.VORTICITY_METHODS, "drag": config.DRAG_METHODS}
 
 
 @dataclass
@@ -177,13 +175,13 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         raise SpecError(f"{where}: {err}") from None
     _validate_emitters(spec, container)
     for name, params in spec.effects.items():
-        if name not in EFFECTS:
-            raise SpecError(f"{where}: unknown effect {name!r}; known effects: {', '.join(EFFECTS)}")
+        if name not in config.EFFECT_METHODS:
+            raise SpecError(f"{where}: unknown effect {name!r}; known effects: {', '.join(config.EFFECT_METHODS)}")
         if params is None:
             continue
-        if params.get("method") not in EFFECTS[name]:
+        if params.get("method") not in config.EFFECT_METHODS[name]:
             raise SpecError(f"{where}: {name} method {params.get('method')!r} is not one of "
-                            f"{', '.join(EFFECTS[name])}")
+                            f"{', '.join(config.EFFECT_METHODS[name])}")
         bad = [k for k, v in params.items() if k != "method" and not (isinstance(v, (int, float)) and v >= 0)]
         if bad:
             raise SpecError(f"{where}: {name} parameters {bad} must be numbers >= 0")

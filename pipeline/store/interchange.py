@@ -24,11 +24,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from pipeline.config import DatasetConfig
 from pipeline.errors import UserInputError
-from pipeline.model.integrate import DT, GRAVITY
-from pipeline.paths import atomic_write_text, safe_name
+from pipeline.paths import atomic_file, atomic_write_text, safe_name
 from pipeline.scenes import containers
 from pipeline.scenes import spec as scene_spec
+from pipeline.scenes.world import GRAVITY
 from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, step_constants
 
 PAD, FLUID, WALL, MOVING_WALL = -1, 0, 1, 2  # LagrangeBench's NodeType values
@@ -179,14 +180,10 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
         if not mine:
             continue
         path = out_dir / f"{split}.h5"
-        out_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".h5.tmp")
-        with h5py.File(tmp, "w") as f:
+        with atomic_file(path, SHARED) as tmp, h5py.File(tmp, "w") as f:
             for k, s in enumerate(mine):
                 pads = lattice.points(most - s.count) if lattice else np.zeros((0, 3))
                 moments.append(_write_trajectory(f.create_group(f"{k:05d}"), store, s, offset, pads))
-        tmp.chmod(SHARED)
-        tmp.replace(path)
         written.append(path)
     meta |= displacement_statistics(moments)
     atomic_write_text(out_dir / "metadata.json", json.dumps(meta, indent=1), mode=SHARED)
@@ -306,8 +303,8 @@ def data_set_gravity(meta: dict) -> tuple[float, ...]:
 def step_mismatch(fps: float, gravity: tuple[float, ...]) -> list[str]:
     """How a data set differs from the frame rate and gravity the paper's network was designed for."""
     found = []
-    if not math.isclose(fps, 1.0 / DT, rel_tol=1e-6):
-        found.append(f"frame rate {fps:g} Hz, not {1.0 / DT:g} Hz")
+    if not math.isclose(fps, DatasetConfig.fps, rel_tol=1e-6):
+        found.append(f"frame rate {fps:g} Hz, not {DatasetConfig.fps:g} Hz")
     if not np.allclose(gravity, GRAVITY, atol=1e-6):
         found.append(f"gravity {list(gravity)}, not {list(GRAVITY)}")
     return found

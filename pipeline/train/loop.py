@@ -1,15 +1,13 @@
-"""`lfcc train`: stage 4, the paper's training (NOTES §4) on the zarr store.
+"""The training loop of `lfcc train` (NOTES §4) on the zarr store.
 
-Loss of eqs. 16-17 over two steps (step 2 from step 1's prediction), Adam with the step
-schedule, batches of scenes with different particle counts (a list), random rotation about
-y. Checkpoints (model, optimiser, scheduler, RNG, data position) are written atomically
-every train.checkpoint_every iterations and a rerun resumes from the last one with the same
-schedule, if its config differs only in keys safe to change (train.resume says what else to do).
-A checkpoint is written only when its weights and their loss are finite, and a non-finite
-loss or weights stop training, keeping the last good checkpoint. One process at a time
-trains a run (a lock on its folder). Under
-torchrun every rank trains on its own share of the windows and gradients are averaged
-(gloo on CPU, nccl on GPU).
+Loss of eqs. 16-17 over two steps (pipeline.model.loss), Adam with the step schedule,
+batches of scenes with different particle counts (a list), random rotation about y.
+Checkpoints (pipeline.train.checkpoint) are written every train.checkpoint_every iterations
+and a rerun resumes from the last one with the same schedule, if its config differs only in
+keys safe to change (train.resume says what else to do). A checkpoint is written only when its
+weights and their loss are finite, and a non-finite loss or weights stop training, keeping the
+last good checkpoint. Under torchrun every rank trains on its own share of the windows and
+gradients are averaged (gloo on CPU, nccl on GPU).
 """
 from __future__ import annotations
 
@@ -23,19 +21,18 @@ import torch.distributed as dist
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from pipeline import locks, tracking
 from pipeline.config import flatten
 from pipeline.errors import StageFailed, UserInputError
 from pipeline.evaluate.metrics import mean_distance_mm
-from pipeline.model.checkpoint import FORMAT, VERSION, CheckpointError, load_checkpoint, load_weights
 from pipeline.model.factory import build_model, torch_device
-from pipeline.model.integrate import step
-from pipeline.model.loss import position_loss
+from pipeline.model.integrate import window_steps
+from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
+from pipeline.train.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
 
-LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
+# (train.num_workers and stage: keys that only checkpoints written before they were removed carry)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
                   "train.num_workers", "train.resume", "tracking", "paths", "stage")
 
@@ -44,17 +41,6 @@ def lr_factor(iteration: int, total: int, schedule: str) -> float:
     """x1 until half-way, then halved at 50/60/70/80/90 % (reference: 5 halvings; paper: 6)."""
     marks = [0.5, 0.6, 0.7, 0.8, 0.9] + ([0.95] if schedule == "paper" else [])
     return 0.5 ** sum(iteration >= m * total for m in marks)
-
-
-def sample_loss(model, s: dict, tcfg, viscosity) -> torch.Tensor:
-    """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction."""
-    kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
-    constants = dict(dt=s["dt"], gravity=s["gravity"], position_gradients=tcfg.position_gradients)
-    p1, v1, n1 = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], viscosity, **constants)
-    if not bool(torch.isfinite(p1).all()):  # a diverged step 1: report it as a non-finite loss
-        return p1.new_tensor(float("nan"))
-    p2, _, n2 = step(model, p1, v1, s["box"], s["box_normals"], viscosity, **constants)
-    return 0.5 * position_loss(p1, s["pos1"], n1, **kw) + 0.5 * position_loss(p2, s["pos2"], n2, **kw)
 
 
 def to_device(s: dict, device) -> dict:
@@ -85,17 +71,6 @@ class Batches:
                 self.epoch, self.taken = self.epoch + 1, 0
                 self._it = self._start()
         return batch
-
-
-def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches: Batches, cfg, run_id: str | None) -> None:
-    state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration, "model": model.state_dict(),
-             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
-             "taken": batches.taken, "torch_rng": torch.get_rng_state(),
-             "config": OmegaConf.to_yaml(cfg, resolve=True)}
-    tmp = path.with_suffix(".tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(state, tmp)
-    os.replace(tmp, path)
 
 
 def changed_keys(old_yaml: str, cfg) -> list[str]:
@@ -160,7 +135,7 @@ def divergence(model, batch: list[dict], tcfg) -> str | None:
     if not all(bool(torch.isfinite(p).all()) for p in model.parameters()):
         return "the weights became non-finite"
     with torch.no_grad():
-        loss = sum(sample_loss(model, s, tcfg, s["viscosity"] if model.shape.use_viscosity else None) for s in batch)
+        loss = batch_loss(model, batch, tcfg)
     return None if bool(torch.isfinite(loss)) else "the updated weights give a non-finite loss"
 
 
@@ -178,17 +153,13 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
     for k, s in enumerate(dataset):
         if k >= limit:
             break
-        s = to_device(s, device)
-        visc = s["viscosity"] if model.shape.use_viscosity else None
-        constants = dict(dt=s["dt"], gravity=s["gravity"])
-        p1, v1, _ = step(model, s["pos0"], s["vel0"], s["box"], s["box_normals"], visc, **constants)
-        if not bool(torch.isfinite(p1).all()):  # no neighbour search on non-finite positions
+        predicted = window_steps(model, to_device(s, device))
+        if len(predicted) < 2:  # step 1 diverged: no step 2 from non-finite positions
             errs[0].append(math.inf)
             errs[1].append(math.inf)
             continue
-        p2, _, _ = step(model, p1, v1, s["box"], s["box_normals"], visc, **constants)
-        errs[0].append(mean_distance_mm(p1, s["pos1"]))
-        errs[1].append(mean_distance_mm(p2, s["pos2"]))
+        errs[0].append(mean_distance_mm(predicted[0][0], s["pos1"]))
+        errs[1].append(mean_distance_mm(predicted[1][0], s["pos2"]))
     return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}
 
 
@@ -218,8 +189,7 @@ def train(cfg, run) -> Path:
     for it in range(start, t.iterations):
         batch = [to_device(s, device) for s in batches.next()]
         opt.zero_grad(set_to_none=True)
-        loss = LOSS_SCALE * sum(sample_loss(model, s, t, s["viscosity"] if model.shape.use_viscosity else None)
-                                for s in batch) / len(batch)
+        loss = batch_loss(model, batch, t)
         value = float(loss.detach())
         if not torch.isfinite(loss):
             run.log_metric("nonfinite_at", it)
@@ -251,8 +221,7 @@ def train(cfg, run) -> Path:
     if rank == 0:
         if not last.exists():
             save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg, run.run_id)
-        torch.save(model.state_dict(), final.with_suffix(".tmp"))
-        os.replace(final.with_suffix(".tmp"), final)
+        save_weights(final, model)
         if valid is not None:
             run.log_metrics(validation_errors(model, valid, device), step=t.iterations)
         run.log_artifact(last, "checkpoints")
@@ -264,15 +233,3 @@ def train(cfg, run) -> Path:
 
 def _kept(last: Path) -> str:
     return f"Last good checkpoint: {last if last.exists() else 'none written yet'}"
-
-
-def run(cfg) -> Path:
-    rank = int(os.environ.get("RANK", "0"))
-    if rank == 0:
-        with locks.exclusive(model_dir(cfg), "training run"), tracking.stage_run(cfg, "train") as r:
-            final = train(cfg, r)
-    else:
-        final = train(cfg, tracking.Run(None, 1))
-    if rank == 0:
-        print(f"lfcc train: model at {final}")
-    return final

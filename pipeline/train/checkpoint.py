@@ -1,5 +1,5 @@
-"""Reading training checkpoints (written by `lfcc train`) and building their model; the one
-resolver of the model references that eval, rollout and the sweeps take.
+"""Training checkpoints, written (by the training loop) and read here only, and building their model;
+the one resolver of the model references that eval, rollout and the sweeps take.
 
 A checkpoint is a dict of tensors and plain values; it is loaded with weights_only=True,
 so nothing in it is unpickled. It carries the resolved config it was trained with, so
@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
-from pipeline.paths import Paths, model_dir, safe_name
+from pipeline.paths import Paths, atomic_file, model_dir, safe_name
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
 
@@ -29,6 +29,22 @@ class CheckpointError(UserInputError):
 
 def _brief(err: Exception) -> str:
     return f"{type(err).__name__}: {' '.join(str(err).split())[:200]}"
+
+
+def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches, cfg, run_id: str | None) -> None:
+    """last.pt: everything a rerun resumes from (the data position from batches.epoch and .taken), atomically."""
+    state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration, "model": model.state_dict(),
+             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
+             "taken": batches.taken, "torch_rng": torch.get_rng_state(),
+             "config": OmegaConf.to_yaml(cfg, resolve=True)}
+    with atomic_file(path) as tmp:
+        torch.save(state, tmp)
+
+
+def save_weights(path: Path, model) -> None:
+    """model.pt: the trained network's state_dict alone."""
+    with atomic_file(path) as tmp:
+        torch.save(model.state_dict(), tmp)
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -102,7 +118,7 @@ def published_model(path: Path) -> TrainedModel:
     from pipeline.config import ModelConfig
 
     model_cfg = ModelConfig()
-    net = build_model(OmegaConf.structured(model_cfg))
+    net = build_model(model_cfg)
     load_dlf_file(path, net)
     net.eval()
     config = {"model": asdict(model_cfg), "weights": str(path), "train": {"iterations": PUBLISHED_ITERATIONS}}
