@@ -8,5 +8,3 @@ defaults:
   - model: cconv
   - bench: default
   - _self_
-
-stage: bench

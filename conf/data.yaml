@@ -6,5 +6,3 @@ defaults:
   - solver: default
   - dataset: default
   - _self_
-
-stage: data

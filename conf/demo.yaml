@@ -11,5 +11,4 @@ defaults:
   - eval: default
   - _self_
 
-stage: demo
 experiments: [default, ablation_no_window, ablation_no_interpolation, ablation_naive_loss]

@@ -9,5 +9,3 @@ defaults:
   - train: default
   - eval: default
   - _self_
-
-stage: eval

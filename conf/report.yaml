@@ -7,8 +7,3 @@ defaults:
   - solver: default
   - dataset: default
   - _self_
-
-stage: report
-report:
-  dataset: null
-  split: test

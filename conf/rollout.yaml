@@ -10,5 +10,3 @@ defaults:
   - train: default
   - rollout: default
   - _self_
-
-stage: rollout

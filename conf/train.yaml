@@ -8,5 +8,3 @@ defaults:
   - model: cconv
   - train: default
   - _self_
-
-stage: train

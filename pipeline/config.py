@@ -1,6 +1,8 @@
-"""Structured configs (dataclasses) of every stage, registered with Hydra's ConfigStore.
+"""Structured configs (dataclasses) of every stage, registered with Hydra's ConfigStore: every default
+lives here, once, with its reason; the YAML files in conf/ are presets that change some of them
+(each group's default.yaml changes none: tests/test_config.py holds it to its schema).
 
-Each stage's primary config in conf/ starts from `schema/<stage>`, so an unknown key
+Each stage's primary config in conf/ starts from `schema_<stage>`, so an unknown key
 or a wrong type fails at composition, and `validate` (OmegaConf.to_object, which runs
 each dataclass's __post_init__) rejects out-of-range values, naming the key and what
 is allowed. Both happen before any work, with exit code 2 (see cli.py).
@@ -220,7 +222,7 @@ class DatasetConfig:
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)
-    workers: int = 1  # scenes simulated at once, each in its own process
+    workers: int = 2  # scenes simulated at once, each in its own process
     # this job runs the scenes with index % parts == part (multirun: dataset.part=0,1,2 dataset.parts=3)
     part: int = 0
     parts: int = 1
@@ -294,7 +296,6 @@ class TrainConfig:
     checkpoint_every: int = 1000
     validate_every: int = 1000
     shuffle_buffer: int = 512
-    num_workers: int = 0
     seed: int = 0
     device: str = "cpu"
     # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
@@ -307,7 +308,6 @@ class TrainConfig:
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
                     "checkpoint_every", "validate_every", "shuffle_buffer"):
             _positive(f"train.{key}", getattr(self, key))
-        _positive("train.num_workers", self.num_workers, strict=False)
 
 
 @dataclass
@@ -320,6 +320,7 @@ class EvalConfig:
     sequence_end_frames: int = 10
     timing_repeats: int = 5
     max_scenes: Optional[int] = None
+    device: str = "${train.device}"  # cpu, cuda or cuda:N; by default where the model trained
 
     def __post_init__(self) -> None:
         _choice("eval.split", self.split, ("train", "valid", "test"))
@@ -423,7 +424,6 @@ class BenchConfig:
 class _Common:
     paths: PathsConfig = field(default_factory=PathsConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    stage: str = "?"
 
 
 @dataclass

@@ -85,6 +85,26 @@ def atomic_write_text(path: Path, text: str, mode: int | None = None) -> None:
         tmp.write_text(text)
 
 
+def scenes_dir(cfg) -> Path:
+    """Where `lfcc scenes` writes a data set's specs and index.json: <scenes>/<dataset>."""
+    return Paths.from_config(cfg.paths).scenes / cfg.dataset.name
+
+
+def job_dir(cfg, scene_id: str) -> Path:
+    """A scene's ground-truth job folder: <groundtruth>/<dataset>/<scene id>."""
+    return Paths.from_config(cfg.paths).groundtruth / cfg.dataset.name / safe_name("scene id", scene_id)
+
+
+def eval_dir(cfg, dataset_label: str, model_label: str, split: str) -> Path:
+    """Where `lfcc eval` writes a model's results on a split: <eval>/<name>-v<version>/<model>/<split>."""
+    return Paths.from_config(cfg.paths).eval / dataset_label / model_label / split
+
+
+def rollout_dir(cfg, model_label: str, name: str) -> Path:
+    """Where `lfcc rollout` writes a model's run on a scene (or suite): <rollouts>/<model>/<name>."""
+    return Paths.from_config(cfg.paths).rollouts / model_label / name
+
+
 def model_dir(cfg, run_name: str | None = None) -> Path:
     """Where `lfcc train` keeps a run's checkpoints: <checkpoints>/<dataset>-v<version>/<run name or default>."""
     name = run_name or cfg.tracking.run_name or "default"

@@ -18,6 +18,11 @@ def run_lfcc(*args: str, root: Path | None = None, timeout: float = 600, env: di
     return subprocess.run([LFCC, *args], capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
+def read_array(store, scene_id: str, name: str):
+    """A whole array of a store's scene, unchecked (the tests look at what was written)."""
+    return store.open_scene(scene_id)[name][...]
+
+
 @pytest.fixture
 def out_root(tmp_path, monkeypatch):
     root = tmp_path / "lfcc-out"

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import SolverConfig
-from pipeline.groundtruth import stage as gt_stage
+from pipeline.groundtruth import jobs
 from pipeline.report import scaling, sweep
 from pipeline.scenes.spec import Body, SceneSpec
 
@@ -24,7 +24,7 @@ def _restart(tmp_path, spec, solver, ref, start, solver_state):
     job = tmp_path / f"restart-{solver_state}"
     job.mkdir()
     task = {"restart": {"source": str(ref), "start": start, "frames": 2, "solver_state": solver_state}}
-    result = gt_stage.run_worker(job, spec, solver, "k", 300, SilentBar(), task)
+    result = jobs.run_worker(job, spec, solver, "k", 300, SilentBar(), task)
     assert result["status"] == "ok", result.get("error")
     got, want = np.load(job / "positions.npy"), np.load(ref / "positions.npy")[start:start + 3]
     assert got.shape == want.shape and np.array_equal(got[0], want[0])
@@ -39,7 +39,7 @@ def test_a_dfsph_restart_from_its_own_stored_state_reproduces_it(tmp_path):
     solver = {**SolverConfig(time_step="fixed", dt=0.002).__dict__}
     ref = tmp_path / "ref"
     ref.mkdir()
-    result = gt_stage.run_worker(ref, spec, solver, "k", 300, SilentBar(), {"record_state": [9]})
+    result = jobs.run_worker(ref, spec, solver, "k", 300, SilentBar(), {"record_state": [9]})
     assert result["status"] == "ok", result.get("error")
     with np.load(ref / "solver_state.npz") as z:
         assert {"9/id", "9/p / rho^2", "9/p_v / rho^2", "9/velocity difference", "9/time step size"} <= set(z.files)
@@ -54,11 +54,11 @@ def test_a_restart_from_a_frame_without_recorded_state_says_so(tmp_path):
     solver = {**SolverConfig(time_step="fixed", dt=0.004).__dict__}
     ref = tmp_path / "ref"
     ref.mkdir()
-    assert gt_stage.run_worker(ref, spec, solver, "k", 300, SilentBar(), {"record_state": [1]})["status"] == "ok"
+    assert jobs.run_worker(ref, spec, solver, "k", 300, SilentBar(), {"record_state": [1]})["status"] == "ok"
     job = tmp_path / "restart"
     job.mkdir()
     task = {"restart": {"source": str(ref), "start": 2, "frames": 1, "solver_state": True}}
-    result = gt_stage.run_worker(job, spec, solver, "k", 300, SilentBar(), task)
+    result = jobs.run_worker(job, spec, solver, "k", 300, SilentBar(), task)
     assert result["status"] == "failed" and "no solver state at frame 2" in result["error"]
 
 

@@ -1,8 +1,10 @@
 """Every config in conf/ composes and validates; bad values are rejected before any work."""
+import inspect
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from pipeline import config
 from pipeline.cli import STAGES
@@ -42,19 +44,86 @@ def test_every_group_option_composes(primary, group, option):
     config.validate(composed(primary, [f"{group}={option}"]))
 
 
-@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
+# each experiment: the presets it picks, and exactly the keys it changes beyond them
+EXPERIMENTS = {
+    "default": ([], {"tracking.run_name": "default"}),
+    "ablation_no_window": ([], {"model.window": "none", "tracking.run_name": "ablation_no_window"}),
+    "ablation_no_interpolation": ([], {"model.interpolation": "nearest",
+                                       "tracking.run_name": "ablation_no_interpolation"}),
+    "ablation_naive_loss": ([], {"train.naive_loss": True, "train.loss_gamma": 1.0,
+                                 "tracking.run_name": "ablation_naive_loss"}),
+    "pcnn": (["model=pcnn"], {"tracking.run_name": "pcnn"}),
+    "viscosity": (["dataset=viscosity"], {"model.use_viscosity": True, "tracking.run_name": "viscosity"}),
+    "paper": (["dataset=paper"], {"train.device": "cuda", "tracking.run_name": "paper"}),
+    "demo": (["dataset=demo", "train=demo"], {"tracking.run_name": "demo"}),
+}
+
+
+def changed(cfg, base) -> dict:
+    new, old = (config.flatten(OmegaConf.to_container(c)) for c in (cfg, base))
+    return {k: v for k, v in new.items() if old.get(k, object()) != v}
+
+
+def test_the_experiments_are_the_eight_listed():
+    assert sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("experiment", sorted(EXPERIMENTS))
 @pytest.mark.parametrize("primary", ["train", "eval"])
-def test_every_experiment_composes(primary, experiment):
-    cfg = config.validate(composed(primary, [f"+experiment={experiment}"]))
-    assert cfg.model.name in ("cconv", "pcnn")
+def test_every_experiment_changes_exactly_its_keys(primary, experiment):
+    presets, keys = EXPERIMENTS[experiment]
+    cfg = composed(primary, [f"+experiment={experiment}"])
+    config.validate(cfg)
+    assert changed(cfg, composed(primary, presets)) == keys
 
 
-def test_experiment_overrides_land():
-    assert composed("train", ["+experiment=ablation_no_window"]).model.window == "none"
-    assert composed("train", ["+experiment=ablation_no_interpolation"]).model.interpolation == "nearest"
-    naive = composed("train", ["+experiment=ablation_naive_loss"]).train
-    assert naive.naive_loss and naive.loss_gamma == 1.0
-    assert composed("train", ["+experiment=pcnn"]).model.name == "pcnn"
+def test_the_model_presets_differ_only_in_the_name():
+    assert changed(composed("train", ["model=pcnn"]), composed("train")) == {"model.name": "pcnn"}
+
+
+SCHEMA_OF = {"bench": config.BenchConfig, "dataset": config.DatasetConfig, "eval": config.EvalConfig,
+             "paths": config.PathsConfig, "rollout": config.RolloutConfig, "scene": config.SceneConfig,
+             "solver": config.SolverConfig, "tracking": config.TrackingConfig, "train": config.TrainConfig,
+             "model": config.ModelConfig}
+DEFAULT_OPTION = {"model": "cconv"}  # the rest: default.yaml
+
+
+def test_every_group_has_a_schema():
+    assert set(GROUPS) == set(SCHEMA_OF)
+
+
+@pytest.mark.parametrize("group", sorted(SCHEMA_OF))
+def test_each_groups_default_is_its_schema(group):
+    """Defaults live in pipeline/config.py only: a group's default option sets no key, so the composed
+    group is the dataclass's defaults."""
+    option = DEFAULT_OPTION.get(group, "default")
+    assert not OmegaConf.load(CONF_DIR / group / f"{option}.yaml"), f"conf/{group}/{option}.yaml sets keys"
+    primary = next(n for n in PRIMARY if group in config.SCHEMAS[n].__dataclass_fields__)
+    cfg = composed(primary, [f"{group}={option}"])
+    assert OmegaConf.to_container(cfg[group]) == OmegaConf.to_container(OmegaConf.structured(SCHEMA_OF[group]))
+
+
+def test_model_config_names_every_convolution_option_with_the_ops_defaults():
+    """ModelConfig is the network's shape: ConvOptions and ContinuousConv take its keys by name."""
+    from pipeline.model.cconv_net import conv_options
+    from pipeline.ops import ContinuousConv, ConvOptions
+
+    model = config.ModelConfig()
+    assert ConvOptions(**conv_options(model)) == ConvOptions()
+    signature = inspect.signature(ContinuousConv).parameters
+    assert all(signature[k].default == getattr(ConvOptions(), k) for k in conv_options(model) if k != "kernel_size")
+    assert tuple(signature["kernel_size"].default) == ConvOptions().kernel_size
+
+
+def test_name_lists_are_the_implementations():
+    from pipeline.groundtruth import effects, splishsplash
+    from pipeline.scenes import containers, shapes
+
+    assert config.CONTAINERS == tuple(containers.CONTAINERS) and config.SHAPES == shapes.SHAPES
+    assert config.BOUNDARY_METHODS == tuple(splishsplash.BOUNDARY_METHODS)
+    assert {e: set(m) for e, m in config.EFFECT_METHODS.items()} == {e: set(m) for e, (_, m, _)
+                                                                     in effects.EFFECTS.items()}
+    assert config.SceneConfig().containers == list(containers.CONTAINERS)
 
 
 def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
@@ -126,3 +195,8 @@ def test_rollout_keys_are_checked():
         config.validate(composed("rollout", ["+suite=smoke", "rollout.suite.at_rest=[thin_sheet]"]))
     loose = config.validate(composed("rollout", ["+suite=smoke", "rollout.suite.thresholds.left_total.value=0.05"]))
     assert loose.rollout.suite.thresholds["left_total"].value == 0.05
+
+
+def test_eval_has_its_own_device_key_defaulting_to_the_training_device():
+    assert config.validate(composed("eval", ["train.device=cuda"])).eval.device == "cuda"
+    assert config.validate(composed("eval", ["train.device=cuda", "eval.device=cpu"])).eval.device == "cpu"

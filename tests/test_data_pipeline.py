@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import LFCC, TINY, run_lfcc
-from pipeline.groundtruth import stage as gt_stage
+from conftest import LFCC, TINY, read_array, run_lfcc
+from pipeline.groundtruth import jobs
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.dataset import WindowDataset
 from pipeline.store.verify import verify_store
@@ -48,7 +48,7 @@ def test_frames_are_at_exact_times(tiny_data):
         spec = SceneSpec.from_dict(store.open_scene(sid).attrs["spec"])
         if len(spec.bodies) != 1:
             continue
-        pos = store.read(sid, "positions")
+        pos = read_array(store, sid, "positions")
         t = np.arange(3) / 50.0
         body = spec.bodies[0]
         moved = pos[:3].mean(1) - spec.initial_state()[0].mean(0)
@@ -110,8 +110,8 @@ def test_windows_are_consecutive_frames_rotated_about_y(tiny_data):
     assert len(ds) == 2 * 9
     seen = set()
     for item in ds:
-        pos = store.read(item["scene_id"], "positions")[item["frame"]:item["frame"] + 3]
-        box = store.read(item["scene_id"], "boundary_points")
+        pos = read_array(store, item["scene_id"], "positions")[item["frame"]:item["frame"] + 3]
+        box = read_array(store, item["scene_id"], "boundary_points")
         # a rotation about y keeps heights and pairwise distances, and is the same for all parts
         assert torch.allclose(item["pos0"][:, 1], torch.from_numpy(pos[0][:, 1]), atol=1e-5)
         assert torch.allclose(item["box"][:, 1], torch.from_numpy(box[:, 1]), atol=1e-5)
@@ -135,7 +135,7 @@ def test_hdf5_round_trip_is_lossless(tiny_data, tmp_path):
     assert verify_store(back)[0] == []
     for sid in store.scenes():
         for name in ("positions", "velocities", "density", "boundary_points", "boundary_normals"):
-            np.testing.assert_array_equal(back.read(sid, name), store.read(sid, name))
+            np.testing.assert_array_equal(read_array(back, sid, name), read_array(store, sid, name))
 
 
 def test_a_failing_scene_is_recorded_and_others_go_on(tiny_data, tmp_path):
@@ -148,7 +148,7 @@ def test_a_failing_scene_is_recorded_and_others_go_on(tiny_data, tmp_path):
     job.mkdir()
     solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
 
-    result = gt_stage.run_worker(job, bad_spec, solver, "k", 120, SilentBar())
+    result = jobs.run_worker(job, bad_spec, solver, "k", 120, SilentBar())
     assert result["status"] == "failed" and "missing.obj" in result["error"]
     assert not (job / "scene.json").exists()  # rejected before the solver started
 
@@ -161,7 +161,7 @@ def test_effects_on_and_off_reach_the_solver_and_run(tiny_data, tmp_path):
                     "vorticity": None, "drag": {"method": "macklin_2014", "coefficient": 0.01}}
     solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
 
-    result = gt_stage.run_worker(tmp_path, spec, solver, "k", 300, SilentBar())
+    result = jobs.run_worker(tmp_path, spec, solver, "k", 300, SilentBar())
     assert result["status"] == "ok", result.get("error")
     assert result["solver_methods"] == {"viscosity": 0, "surface_tension": 2, "vorticity": 0, "drag": 1}
     material = json.loads((tmp_path / "scene.json").read_text())["Materials"][0]
@@ -190,7 +190,7 @@ def test_the_dlf2020_preset_runs_what_it_asks_for_at_the_old_rest_density(tmp_pa
     spec = SceneSpec("rest", "test", 0, "box_small", [Body("cube", 0.55, np.eye(3).tolist(), [0.0, 0.3, 0.0],
                                                            [0.0, 0.0, 0.0])], 0.025, 1000.0, 0.01, 100, effects)
     solver = OmegaConf.to_container(cfg.solver, resolve=True)
-    result = gt_stage.run_worker(tmp_path, spec, solver, "k", 600, SilentBar())
+    result = jobs.run_worker(tmp_path, spec, solver, "k", 600, SilentBar())
     assert result["status"] == "ok", result.get("error")
     setup = result["solver_setup"]
     assert setup["boundary_method"] == 0 and setup["maxError"] == pytest.approx(0.01)
@@ -203,6 +203,6 @@ def test_the_dlf2020_preset_runs_what_it_asks_for_at_the_old_rest_density(tmp_pa
 
 
 def test_a_worker_killed_from_outside_is_not_called_a_solver_crash():
-    assert gt_stage.exit_reason(-int(signal.SIGSEGV)) == "solver process ended by SIGSEGV (a solver crash)"
-    assert "killed from outside" in gt_stage.exit_reason(-int(signal.SIGKILL))
-    assert gt_stage.exit_reason(1) == "solver process exited with 1"
+    assert jobs.exit_reason(-int(signal.SIGSEGV)) == "solver process ended by SIGSEGV (a solver crash)"
+    assert "killed from outside" in jobs.exit_reason(-int(signal.SIGKILL))
+    assert jobs.exit_reason(1) == "solver process exited with 1"

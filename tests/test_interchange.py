@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from conftest import run_lfcc
+from conftest import read_array, run_lfcc
 from pipeline.evaluate import protocol
 from pipeline.store import interchange
 from pipeline.store.dataset import Window, WindowDataset
@@ -111,8 +111,8 @@ def test_thinned_walls_are_the_band_the_fluid_reaches(tiny_data, exported):
         grp = f["00000"]
         sid = grp.attrs["lfcc_scene_id"]
         kept = grp["lfcc_boundary_points"][...]
-    fluid = store.read(sid, "positions").reshape(-1, 3)
-    walls = store.read(sid, "boundary_points")
+    fluid = read_array(store, sid, "positions").reshape(-1, 3)
+    walls = read_array(store, sid, "boundary_points")
     near = np.linalg.norm(walls[:, None] - fluid[None], axis=-1).min(1) <= radius
     assert 0 < len(kept) < len(walls) / 10
     np.testing.assert_array_equal(kept, walls[near])
@@ -147,11 +147,11 @@ def test_import_without_lfcc_extras_undoes_the_offset(tiny_data, exported, tmp_p
     original = store.scenes("train")
     assert len(train) == len(original)
     for mine, theirs in zip(train, original):
-        pos = back.read(mine, "positions")
-        np.testing.assert_allclose(pos, store.read(theirs, "positions"), atol=1e-6)
-        np.testing.assert_allclose(back.read(mine, "boundary_points"), store.read(theirs, "boundary_points"),
+        pos = read_array(back, mine, "positions")
+        np.testing.assert_allclose(pos, read_array(store, theirs, "positions"), atol=1e-6)
+        np.testing.assert_allclose(read_array(back, mine, "boundary_points"), read_array(store, theirs, "boundary_points"),
                                    atol=1e-6)
-        np.testing.assert_allclose(back.read(mine, "velocities")[1:], np.diff(pos, axis=0) * 50, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(read_array(back, mine, "velocities")[1:], np.diff(pos, axis=0) * 50, rtol=1e-5, atol=1e-4)
         assert back.open_scene(mine).attrs["missing"] == ["density", "boundary_normals"]
 
 
@@ -202,8 +202,8 @@ def test_import_of_a_lagrangebench_data_set(tmp_path, capsys):
     attrs = store.open_scene(sid).attrs
     assert attrs["fps"] == 20.0 and attrs["spec"]["particle_radius"] == DX / 2
     assert attrs["spec"]["container"] == "imported" and len(attrs["step_mismatch"]) == 2
-    np.testing.assert_allclose(store.read(sid, "velocities"), np.broadcast_to(VELOCITY, (FRAMES, 60, 3)), atol=1e-5)
-    assert store.read(sid, "boundary_points").shape == (len(lagrangebench_trajectory(0, False)[1]) - 60, 3)
+    np.testing.assert_allclose(read_array(store, sid, "velocities"), np.broadcast_to(VELOCITY, (FRAMES, 60, 3)), atol=1e-5)
+    assert read_array(store, sid, "boundary_points").shape == (len(lagrangebench_trajectory(0, False)[1]) - 60, 3)
     # train and eval step with the data set's 20 Hz and zero gravity: the gravity-only baseline is exact here
     window = WindowDataset(store.path, "train", shuffle_buffer=1).sample(Window(sid, 0), np.random.default_rng(0))
     assert window["dt"] == 1 / 20 and window["gravity"].tolist() == [0, 0, 0]

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pipeline.ops import ContinuousConv, ConvOptions, Neighbors, cconv_apply, cconv_geometry, radius_search
-from pipeline.ops import reference
+import reference
 from pipeline.ops.options import INTERPOLATIONS, MAPPINGS
 
 F64 = torch.float64

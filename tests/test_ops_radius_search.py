@@ -2,7 +2,8 @@
 import pytest
 import torch
 
-from pipeline.ops import radius_search, reference, torch_impl
+import reference
+from pipeline.ops import radius_search, torch_impl
 
 
 def as_lists(nb):

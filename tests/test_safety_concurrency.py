@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, run_lfcc
+from conftest import TINY, read_array, run_lfcc
 from pipeline.errors import UserInputError
 from pipeline.train.checkpoint import CheckpointError, load_checkpoint, trained_model
 from pipeline.store import interchange
@@ -115,7 +115,7 @@ def test_rewriting_a_complete_scene_never_hides_it(tiny_data, tmp_path):
         thread.join()
     assert missing == []
     assert copy.is_complete(sid) and not any((copy.path / ".staging").glob("*"))
-    np.testing.assert_array_equal(copy.read(sid, "positions"), arrays["positions"])
+    np.testing.assert_array_equal(read_array(copy, sid, "positions"), arrays["positions"])
 
 
 # ---- item 5: resuming with another config

@@ -18,11 +18,11 @@ from omegaconf import OmegaConf
 from conftest import run_lfcc
 from pipeline import config
 from pipeline.errors import SpecError, UserInputError
-from pipeline.groundtruth import stage as gt_stage
+from pipeline.groundtruth import jobs
 from pipeline.groundtruth import worker
 from pipeline.model import checkpoint
 from pipeline.model.factory import build_model
-from pipeline.paths import CONF_DIR, atomic_write_text, rmtree_inside, safe_name
+from pipeline.paths import CONF_DIR, atomic_write_text, job_dir, rmtree_inside, safe_name
 from pipeline.scenes import containers, sampling, shapes
 from pipeline.scenes.spec import SceneSpec, validate
 from pipeline.store import interchange
@@ -126,7 +126,7 @@ def test_specs_with_a_climbing_scene_id_are_refused_on_load_and_validation():
     with pytest.raises(SpecError, match="scene_id"):
         validate(spec)
     with pytest.raises(UserInputError, match="scene id"):
-        gt_stage.job_dir(composed("data"), "../../victim")
+        job_dir(composed("data"), "../../victim")
 
 
 def test_groundtruth_refuses_a_spec_whose_id_climbs_out(tmp_path, victim):
@@ -238,8 +238,8 @@ def test_groundtruth_fails_a_blown_up_scene_and_the_others_go_on(tmp_path):
     r = run_lfcc("groundtruth", *args, root=root)
     assert r.returncode == 1, r.stderr
     assert "demo-train-00001 FAILED: BlowUp:" in r.stderr and "left the container" in r.stderr
-    good = gt_stage.read_result(root / "groundtruth" / "demo" / "demo-train-00000")
-    failed = gt_stage.read_result(root / "groundtruth" / "demo" / "demo-train-00001")
+    good = jobs.read_result(root / "groundtruth" / "demo" / "demo-train-00000")
+    failed = jobs.read_result(root / "groundtruth" / "demo" / "demo-train-00001")
     assert good["status"] == "ok" and 0 <= good["max_energy_gain"] <= 1.0
     assert failed["status"] == "failed" and "solver.max_outside_fraction" in failed["error"]
 

@@ -60,11 +60,16 @@ def test_every_container_is_a_closed_outward_mesh():
         assert hi[1] == 4.0 and lo[1] >= -0.36 - 1e-9
 
 
+def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
+    tri = verts[faces]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+
+
 def test_boundary_particles_density_and_normals_point_into_the_fluid():
     c = containers.get("bowl")
     v, f = c.mesh()
     pts, nrm = boundary.sample_surface(v, f, 0.025, seed=1)
-    assert len(pts) == boundary.target_count(containers.surface_area(v, f), 0.025)
+    assert len(pts) == boundary.target_count(surface_area(v, f), 0.025)
     np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, rtol=1e-5)
     assert c.inside(pts + 0.05 * nrm).mean() > 0.99  # a step along the normal lands in the fluid
 

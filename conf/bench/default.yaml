@@ -1,7 +1,2 @@
-target: ops
-sizes: [2000, 8000, 20000]
-repeats: 5
-warmup: 1
-with_open3d: true
-with_reference: true
-output: ${paths.reports}/bench
+# The defaults: pipeline/config.py BenchConfig (Side-by-side timings).
+# Presets beside this file change some of them; this one changes none (tests/test_config.py).

@@ -1,8 +1,2 @@
-checkpoint: null
-split: test
-init_stride: 5
-horizons: [1, 5, 10, 20, 50, 100]
-restart_horizons: []  # also roll on from the Table 1 starts and report the error at f+h (the sweep: [5, 10, 20])
-sequence_end_frames: 10
-timing_repeats: 5
-max_scenes: null
+# The defaults: pipeline/config.py EvalConfig (the paper's protocol (Tables 1 and 2) and rollouts from frame 0).
+# Presets beside this file change some of them; this one changes none (tests/test_config.py).

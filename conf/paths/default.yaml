@@ -1,11 +1,2 @@
-# One root for every artifact; LFCC_ROOT overrides the default ./lfcc-out.
-root: ${oc.env:LFCC_ROOT,./lfcc-out}
-scenes: ${.root}/scenes
-groundtruth: ${.root}/groundtruth
-dataset: ${.root}/dataset
-checkpoints: ${.root}/checkpoints
-eval: ${.root}/eval
-reports: ${.root}/reports
-rollouts: ${.root}/rollouts
-mlruns: ${.root}/mlruns
-runs: ${.root}/runs
+# The defaults: pipeline/config.py PathsConfig (one root for every artifact; LFCC_ROOT overrides the default ./lfcc-out).
+# Presets beside this file change some of them; this one changes none (tests/test_config.py).

@@ -1,6 +1,2 @@
-# MLflow. uri null: $MLFLOW_TRACKING_URI if set, else sqlite:///<paths.root>/mlflow.db
-enabled: true
-uri: null
-experiment: lfcc
-run_name: null
-metric_batch: 200
+# The defaults: pipeline/config.py TrackingConfig (MLflow; uri null: $MLFLOW_TRACKING_URI if set, else sqlite:///<paths.root>/mlflow.db).
+# Presets beside this file change some of them; this one changes none (tests/test_config.py).

@@ -14,8 +14,8 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine, write_results
-from pipeline.groundtruth.stage import run_worker
+from pipeline.timing import machine, write_results
+from pipeline.groundtruth.jobs import run_worker
 from pipeline.scenes import sampling
 from pipeline.scenes.spec import SceneSpec
 

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine, median_ms, write_results
+from pipeline.timing import machine, median_ms, write_results
 from pipeline.config import ModelConfig
 from pipeline.model.cconv_net import CConvNet, StepGeometry
 from pipeline.ops import Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search

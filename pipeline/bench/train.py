@@ -14,7 +14,7 @@ import torch
 
 from pipeline import tables, tracking
 from pipeline.bench.ops import bench_scene, open3d_network
-from pipeline.bench.timing import machine, median_ms, write_results
+from pipeline.timing import machine, median_ms, write_results
 from pipeline.config import TrainConfig
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.integrate import predict

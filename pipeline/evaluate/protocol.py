@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.bench.timing import median_ms, timings_ms
+from pipeline.timing import median_ms, timings_ms
 from pipeline.evaluate import metrics
 from pipeline.model.integrate import correct, finite, predict, step, steps
 from pipeline.scenes import containers

@@ -15,12 +15,12 @@ import torch
 from tqdm import tqdm
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine
+from pipeline.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
 from pipeline.train.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import Paths, atomic_write_text
+from pipeline.paths import atomic_write_text, eval_dir
 from pipeline.store.zarr_store import Store
 
 BASELINES = ("baseline", "baseline_end")
@@ -173,8 +173,8 @@ def run(cfg) -> Path:
     tm, checkpoint = load_model(cfg, cfg.eval.checkpoint)
     store, scene_ids = test_scenes(cfg)
     dataset = store.label
-    out = Paths.from_config(cfg.paths).eval / dataset / tm.label / cfg.eval.split
-    device = torch_device(cfg.train.device)
+    out = eval_dir(cfg, dataset, tm.label, cfg.eval.split)
+    device = torch_device(cfg.eval.device, "eval.device")
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
             "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": checkpoint, "lfcc.device": str(device),
             "lfcc.threads": torch.get_num_threads()}

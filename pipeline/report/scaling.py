@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.bench.timing import machine
-from pipeline.groundtruth.stage import run_worker
+from pipeline.timing import machine
+from pipeline.groundtruth.jobs import run_worker
 from pipeline.scenes import boundary, containers, shapes
 from pipeline.scenes.spec import Body, SceneSpec
 
@@ -75,7 +75,7 @@ def learned_times(job: Path, spec: SceneSpec, repeats: int, threads: int) -> lis
     """ms per inference step of the paper's network (untrained weights: the cost does not depend on them)."""
     from pipeline.config import ModelConfig
     from pipeline.evaluate.protocol import WARMUP, Scene, Stepper
-    from pipeline.bench.timing import timings_ms
+    from pipeline.timing import timings_ms
     from pipeline.model.factory import build_model
     from pipeline.scenes.world import GRAVITY
 

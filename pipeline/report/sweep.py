@@ -32,16 +32,15 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline.bench import groundtruth as effect_bench
-from pipeline.bench.timing import machine
+from pipeline.timing import machine
 from pipeline.config import SolverConfig
 from pipeline.evaluate.protocol import stride_frames
-from pipeline.groundtruth.stage import finished, job_key, run_worker
+from pipeline.groundtruth.jobs import simulate
 from pipeline.train.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
-from pipeline.paths import Paths, atomic_write_text, model_dir, safe_name
+from pipeline.paths import Paths, atomic_write_text, eval_dir, model_dir, safe_name
 from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec
-from pipeline.store.stage import write_job
-from pipeline.store.zarr_store import Store, StoreError
+from pipeline.store.zarr_store import Store, StoreError, write_job
 
 LFCC = [sys.executable, "-m", "pipeline.cli"]
 SHARED_GROUPS = ("dataset", "paths", "tracking", "scene")  # the report's overrides its train/eval runs share
@@ -58,20 +57,6 @@ def shared_overrides() -> list[str]:
     keep = [o for o in hc.overrides.task if o.lstrip("+~").split("=")[0].split(".")[0] in SHARED_GROUPS]
     chosen = [] if any(o.startswith("dataset=") for o in keep) else [f"dataset={hc.runtime.choices['dataset']}"]
     return [*chosen, *keep]
-
-
-def simulate(job: Path, spec: SceneSpec, solver: dict, task: dict | None = None) -> dict:
-    """One scene under one solver setting (and task), reusing a finished run with the same identity."""
-    key = job_key(spec, solver, task)
-    done = finished(job, key)
-    if done:
-        return done
-    job.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=spec.num_frames, desc=f"{job.parent.name}/{job.name}", unit="frame", leave=False)
-    try:
-        return run_worker(job, spec, solver, key, solver["timeout_s"], bar, task)
-    finally:
-        bar.close()
 
 
 def frame_errors_mm(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -204,7 +189,7 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
     if code != 0:
         return point | {"status": f"lfcc eval exited {code} (log: {logs / f'{label}-eval.log'})"}
     model_label = PUBLISHED_LABEL if checkpoint.startswith(DLF_PREFIX) else name
-    out = Paths.from_config(cfg.paths).eval / ref_store.label / model_label / cfg.report.split
+    out = eval_dir(cfg, ref_store.label, model_label, cfg.report.split)
     result = json.loads((out / "metrics.json").read_text())
     s, meta = result["summary"], result["meta"]
     rows = _nstep_rows(out / "nstep.csv", error_keys(list(sw.horizons)))

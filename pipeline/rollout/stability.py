@@ -21,11 +21,11 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine
+from pipeline.timing import machine
 from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.worker import unsupported
 from pipeline.paths import Paths, atomic_write_text
-from pipeline.report.sweep import simulate
+from pipeline.groundtruth.jobs import simulate
 from pipeline.rollout.measure import Measures, speed_bound, summarize
 from pipeline.rollout.render import Renderer, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids

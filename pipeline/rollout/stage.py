@@ -18,11 +18,11 @@ import torch
 from tqdm import tqdm
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine
+from pipeline.timing import machine
 from pipeline.errors import NonFiniteState, UserInputError
 from pipeline.train.checkpoint import load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import CONF_DIR, Paths, atomic_write_text
+from pipeline.paths import CONF_DIR, atomic_write_text, rollout_dir
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures, csv_rows, speed_bound, summarize
 from pipeline.rollout.render import Renderer, gif, view_bounds
@@ -110,7 +110,7 @@ def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
 
 def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
     rcfg = cfg.rollout
-    out = Paths.from_config(cfg.paths).rollouts / tm.label / spec.scene_id
+    out = rollout_dir(cfg, tm.label, spec.scene_id)
     steps = rcfg.frames or spec.num_frames - 1
     tags = {"lfcc.model": tm.label, "lfcc.scene": spec.scene_id, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}

@@ -200,7 +200,3 @@ def write_obj(path, verts: np.ndarray, faces: np.ndarray) -> None:
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
     atomic_write_text(Path(path), "\n".join(lines) + "\n")
 
-
-def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
-    tri = verts[faces]
-    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())

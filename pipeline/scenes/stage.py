@@ -1,17 +1,12 @@
 """`lfcc scenes`: sample and validate the dataset's scene specs (JSON), one file per scene."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from pipeline import tracking
-from pipeline.paths import Paths, atomic_write_text, safe_name
 from pipeline.scenes import sampling
+from pipeline.scenes.index import write_specs
 from pipeline.scenes.spec import SceneSpec, validate
-
-
-def scenes_dir(cfg) -> Path:
-    return Paths.from_config(cfg.paths).scenes / cfg.dataset.name
 
 
 def sample_all(cfg) -> list[SceneSpec]:
@@ -22,27 +17,6 @@ def sample_all(cfg) -> list[SceneSpec]:
         validate(spec, cfg.scene.max_particles)
         specs.append(spec)
     return specs
-
-
-def write_specs(cfg, specs: list[SceneSpec]) -> Path:
-    out = scenes_dir(cfg)
-    for spec in specs:
-        path = out / f"{spec.scene_id}.json"
-        if not path.exists() or path.read_text() != spec.to_json():
-            spec.save(path)
-    index = {"dataset": cfg.dataset.name, "seed": cfg.dataset.seed,
-             "scenes": [{"scene_id": s.scene_id, "split": s.split, "file": f"{s.scene_id}.json"} for s in specs]}
-    atomic_write_text(out / "index.json", json.dumps(index, indent=1))
-    return out / "index.json"
-
-
-def load_index(cfg) -> list[SceneSpec]:
-    path = scenes_dir(cfg) / "index.json"
-    if not path.exists():
-        raise FileNotFoundError(f"no scene specs at {path}: run `lfcc scenes` (or `lfcc data`) with the same "
-                                f"dataset first")
-    index = json.loads(path.read_text())
-    return [SceneSpec.load(path.parent / safe_name(f"{path}: scene file", e["file"])) for e in index["scenes"]]
 
 
 def run(cfg) -> Path:

@@ -33,9 +33,9 @@ def rotation_y(angle: float) -> np.ndarray:
 
 class WindowDataset(torch.utils.data.IterableDataset):
     def __init__(self, store_path, split: str, window: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
-                 seed: int = 0, frame_stride: int = 1, shard: tuple[int, int] = (0, 1)):
+                 seed: int = 0, shard: tuple[int, int] = (0, 1)):
         self.store_path, self.split, self.window = str(store_path), split, window
-        self.rotate, self.shuffle_buffer, self.seed, self.frame_stride = rotate, shuffle_buffer, seed, frame_stride
+        self.rotate, self.shuffle_buffer, self.seed = rotate, shuffle_buffer, seed
         self.epoch = 0
         manifest = Store(self.store_path).manifest()["scenes"]
         self.scene_ids = Store(self.store_path).scenes(split)
@@ -43,7 +43,7 @@ class WindowDataset(torch.utils.data.IterableDataset):
             raise StoreError(f"{self.store_path} has no complete scenes in split {split!r}: build the store with "
                              f"`lfcc data` (dataset.num_{split} > 0) or point dataset.store at one that has them")
         windows = [Window(sid, n) for sid in self.scene_ids
-                   for n in range(0, manifest[sid]["frames"] - window + 1, frame_stride)]
+                   for n in range(manifest[sid]["frames"] - window + 1)]
         self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
         if not self.windows:  # else a training loop waits forever for its first sample
             longest = max(manifest[sid]["frames"] for sid in self.scene_ids)

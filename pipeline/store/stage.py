@@ -1,31 +1,16 @@
 """`lfcc shard` (ground truth -> zarr store) and `lfcc data verify`."""
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from pipeline import tracking
 from pipeline.errors import StageFailed, UserInputError
-from pipeline.groundtruth.stage import job_dir, read_result
-from pipeline.scenes.stage import load_index
+from pipeline.groundtruth.jobs import read_result
+from pipeline.paths import job_dir
+from pipeline.scenes.index import load_index
 from pipeline.store.verify import verify_store
-from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store
-from pipeline.versions import versions
-
-
-def write_job(store: Store, spec, job: Path, result: dict, frames_per_chunk: int) -> None:
-    """One finished ground-truth job (its .npy frames, spec and solver settings) into the store."""
-    arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
-    solver = json.loads((job / "solver.json").read_text())
-    solver_scene = json.loads((job / "scene.json").read_text())
-    attrs = {"spec": json.loads(spec.to_json()), "solver": solver, "solver_scene": solver_scene,
-             "gravity": solver_scene["Configuration"]["gravitation"],
-             "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
-             "solver_threads": solver["threads"], "fps": spec.fps}
-    store.write_scene(spec.scene_id, spec.split, arrays, attrs, frames_per_chunk, {"job_key": result.get("job_key")})
+from pipeline.store.zarr_store import Store, write_job
 
 
 def shard(cfg, tr) -> Store:

@@ -34,6 +34,7 @@ import zarr
 from pipeline import locks
 from pipeline.errors import UserInputError
 from pipeline.paths import atomic_write_text, rmtree_inside, safe_name
+from pipeline.versions import versions
 
 FORMAT, VERSION = "lfcc.store", 1
 TRAJECTORIES = ("positions", "velocities", "density")
@@ -238,6 +239,14 @@ class Store:
         self._verified.add(scene_id)
         return group
 
-    def read(self, scene_id: str, name: str, frames: slice | None = None) -> np.ndarray:
-        arr = self.open_scene(scene_id)[name]
-        return arr[frames] if frames is not None else arr[...]
+
+def write_job(store: Store, spec, job: Path, result: dict, frames_per_chunk: int) -> None:
+    """One finished ground-truth job (its .npy frames, spec and solver settings) into the store."""
+    arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
+    solver = json.loads((job / "solver.json").read_text())
+    solver_scene = json.loads((job / "scene.json").read_text())
+    attrs = {"spec": json.loads(spec.to_json()), "solver": solver, "solver_scene": solver_scene,
+             "gravity": solver_scene["Configuration"]["gravitation"],
+             "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,
+             "solver_threads": solver["threads"], "fps": spec.fps}
+    store.write_scene(spec.scene_id, spec.split, arrays, attrs, frames_per_chunk, {"job_key": result.get("job_key")})

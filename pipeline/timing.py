@@ -1,4 +1,5 @@
-"""Shared by the benchmarks: medians of wall time, the machine, and writing results."""
+"""Timing shared by eval, the benchmarks, the sweeps and the rollouts: medians of wall time, the machine
+a timing was taken on, and writing timing results."""
 from __future__ import annotations
 
 import json
