@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 from pipeline import tracking
-from pipeline.bench import groundtruth as effect_bench
+from pipeline.groundtruth import effect_costs
 from pipeline.errors import UserInputError
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report import paper_tables, sweep
@@ -62,7 +62,7 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`
     if bench.exists():
         sections += ["", "## Ground truth: cost per effect (lfcc bench)", "",
-                     effect_bench.markdown(json.loads(bench.read_text())["rows"])]
+                     effect_costs.markdown(json.loads(bench.read_text())["rows"])]
     return "\n".join(sections) + "\n", files, extra
 
 

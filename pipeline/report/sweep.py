@@ -31,7 +31,7 @@ import numpy as np
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from pipeline.bench import groundtruth as effect_bench
+from pipeline.groundtruth import effect_costs
 from pipeline.timing import machine
 from pipeline.config import SolverConfig
 from pipeline.evaluate.protocol import stride_frames
@@ -274,7 +274,7 @@ def run_sweep(cfg, tr) -> Path:
               "reference_store": str(ref_store.path), "machine": machine(), "points": points}
     atomic_write_text(out / "points.json", json.dumps(result, indent=1))
     if sw.effects:
-        rows = effect_bench.effect_costs(specs[0], base, out / "effects")
+        rows = effect_costs.effect_costs(specs[0], base, out / "effects")
         atomic_write_text(out / "effects.json", json.dumps({**machine(), "scene": specs[0].scene_id, "rows": rows},
                                                            indent=1))
     if sw.scaling:
@@ -293,7 +293,7 @@ def render(out: Path) -> dict[str, str]:
                        f"({particles} fluid particles), restarts every {result['init_stride']}th frame")
     files = {"accuracy_cost.md": accuracy_cost.markdown(points, result["horizons"])}
     if (out / "effects.json").exists():
-        files["effects.md"] = effect_bench.markdown(json.loads((out / "effects.json").read_text())["rows"])
+        files["effects.md"] = effect_costs.markdown(json.loads((out / "effects.json").read_text())["rows"])
     if (out / "scaling.json").exists():
         measured = json.loads((out / "scaling.json").read_text())
         scaling.plot(measured, out / "scaling.png")
