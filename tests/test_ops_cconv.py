@@ -189,7 +189,7 @@ def test_window_compiled_equals_torch_exactly_near_the_radius(dtype):
                                           for impl in ("compiled", "torch")]
     window = cconv_geometry(inp, out, extent, nb, WINDOW_ONLY).corner_weight[:, 0]
     assert torch.equal(window, cconv_geometry(inp, out, extent, nb, WINDOW_ONLY, backend="torch").corner_weight[:, 0])
-    near = window[nb.index % 100 == torch.repeat_interleave(torch.arange(100), nb.counts)]  # a query's own points
+    near = window[nb.index % 100 == nb.rows]  # a query's own points
     assert (near == 0).any() and (near > 0).any() and float(near.max()) < 1e-12
     torch.testing.assert_close(y, y_torch, rtol=1e-12, atol=0)
     for a, b in zip(grads, grads_torch):

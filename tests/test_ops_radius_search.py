@@ -71,7 +71,7 @@ def test_torch_backend_matches_compiled():
 
 def pairs_and_sqdist(nb):
     """(query, point) pairs in a fixed order, and their squared distances."""
-    row = torch.repeat_interleave(torch.arange(nb.counts.numel()), nb.counts)
+    row = nb.rows
     order = torch.argsort(row * (int(nb.index.max()) + 1) + nb.index)
     return torch.stack([row, nb.index], 1)[order], nb.sqdist[order]
 

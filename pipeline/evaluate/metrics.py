@@ -51,8 +51,7 @@ def relative_density(pos: torch.Tensor, particle_radius: float) -> torch.Tensor:
     h = 4 * particle_radius
     nb = radius_search(pos, pos, h)
     w = cubic_kernel(nb.sqdist.clamp_min(0).sqrt(), h)
-    rows = torch.repeat_interleave(torch.arange(len(pos), device=pos.device), nb.counts)
-    rho = torch.zeros(len(pos), dtype=w.dtype, device=w.device).index_add_(0, rows, w)
+    rho = torch.zeros(len(pos), dtype=w.dtype, device=w.device).index_add_(0, nb.rows, w)
     return rho * (2 * particle_radius) ** 3
 
 

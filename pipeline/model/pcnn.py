@@ -27,9 +27,8 @@ class PCNNConv(nn.Module):
         nb = geometry.neighbors if geometry is not None else neighbors
         if nb is None:
             nb = radius_search(inp_positions, out_positions, self.extent / 2, ignore_query_point=True)
-        counts = nb.counts
-        num_out = counts.numel()
-        row = torch.repeat_interleave(torch.arange(num_out, device=counts.device), counts)
+        num_out = nb.counts.numel()
+        row = nb.rows
         R = self.extent / 2
         d = (inp_positions[nb.index] - out_positions[row]) / R
         h = self.mlp(d)

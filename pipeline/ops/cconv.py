@@ -86,8 +86,7 @@ def _extents_tensor(extents, out_positions: torch.Tensor) -> torch.Tensor:
 
 def restrict_to_radii(neighbors: Neighbors, radii: torch.Tensor) -> Neighbors:
     """Keep only pairs within each query's own radius (for per-query extents)."""
-    counts = neighbors.counts
-    row = torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
+    counts, row = neighbors.counts, neighbors.rows
     r = radii.to(neighbors.sqdist.dtype)[row]
     keep = neighbors.sqdist <= r * r  # as radius_search compares
     new_counts = torch.zeros_like(counts).index_add_(0, row[keep], torch.ones_like(row[keep]))

@@ -35,6 +35,11 @@ class ConvOptions:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
 
 
+def csr_rows(counts: torch.Tensor) -> torch.Tensor:
+    """[sum(counts)] int64: the row of every entry of CSR lists whose rows hold counts[q] entries each."""
+    return torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
+
+
 class Neighbors(NamedTuple):
     """CSR neighbour lists: row q holds index[row_splits[q]:row_splits[q+1]]."""
 
@@ -44,7 +49,13 @@ class Neighbors(NamedTuple):
 
     @property
     def counts(self) -> torch.Tensor:
+        """[M] int64: the neighbours of each query."""
         return self.row_splits[1:] - self.row_splits[:-1]
+
+    @property
+    def rows(self) -> torch.Tensor:
+        """[P] int64: the query of each pair."""
+        return csr_rows(self.counts)
 
 
 class Geometry(NamedTuple):

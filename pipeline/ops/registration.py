@@ -1,13 +1,41 @@
 """Autograd and fake (meta) kernels of torch.ops.lfcc.*, registered through torch.library."""
 from __future__ import annotations
 
+import math
+
 import torch
+
+from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
 
 lib = torch.ops.lfcc
 
 
+# The fake (meta) kernels check what the compiled kernels check (csrc/), with their messages, so a
+# traced or compiled program fails on the same inputs for the same reasons; the checks that need
+# values (row_splits rising, indices in range) stay with the kernels.
+
+def _check_points(name: str, x: torch.Tensor, shape: str = "[N, 3]") -> None:
+    torch._check(x.dim() == 2 and x.shape[1] == 3, lambda: f"{name} must be {shape}, got {list(x.shape)}")
+
+
+def _check_float(name: str, x: torch.Tensor) -> None:
+    torch._check(x.dtype in (torch.float32, torch.float64), lambda: f"{name} must be float32 or float64")
+
+
+def _check_csr(index: torch.Tensor, row_splits: torch.Tensor, num_out) -> None:
+    torch._check(index.dtype == torch.int64 and index.dim() == 1,
+                 lambda: "neighbors_index must be a 1-D int64 tensor")
+    torch._check(row_splits.dtype == torch.int64 and row_splits.dim() == 1 and row_splits.shape[0] == num_out + 1,
+                 lambda: f"neighbors_row_splits must be a 1-D int64 tensor of length num_out + 1 = {num_out + 1}")
+
+
 @torch.library.register_fake("lfcc::radius_search")
 def _radius_search_fake(points, queries, radius, ignore_query_point):
+    _check_points("points", points)
+    _check_points("queries", queries, "[M, 3]")
+    torch._check(points.dtype == queries.dtype, lambda: "points and queries must share one dtype")
+    _check_float("points", points)
+    torch._check(math.isfinite(radius) and radius >= 0, lambda: f"radius must be finite and >= 0, got {radius}")
     ctx = torch.library.get_ctx()
     pairs = ctx.new_dynamic_size()
     return (
@@ -21,26 +49,72 @@ def _taps(interpolation: str) -> int:
     return 1 if interpolation == "nearest" else 8
 
 
+def _check_geometry_inputs(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits,
+                           kernel_size, interpolation, mapping, window) -> None:
+    torch._check(len(kernel_size) == 3, lambda: f"kernel_size must be (kz, ky, kx), got {len(kernel_size)} values")
+    torch._check(min(kernel_size) >= 1, lambda: "kernel_size entries must be >= 1")
+    for name, value, allowed in (("interpolation", interpolation, INTERPOLATIONS), ("mapping", mapping, MAPPINGS),
+                                 ("window", window, WINDOWS)):
+        torch._check(value in allowed, lambda: f"{name} must be {', '.join(allowed[:-1])} or {allowed[-1]}, got "
+                     f"'{value}'")
+    _check_points("inp_positions", inp_positions)
+    _check_points("out_positions", out_positions)
+    _check_float("positions", inp_positions)
+    torch._check(out_positions.dtype == inp_positions.dtype and extents.dtype == inp_positions.dtype,
+                 lambda: "positions and extents must share one dtype")
+    torch._check(extents.numel() == 1 or (extents.dim() == 1 and extents.shape[0] == out_positions.shape[0]),
+                 lambda: "extents must be a scalar or have one value per output point")
+    _check_csr(neighbors_index, neighbors_row_splits, out_positions.shape[0])
+
+
 @torch.library.register_fake("lfcc::cconv_geometry")
 def _geometry_fake(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits,
                    kernel_size, interpolation, mapping, align_corners, window, normalize):
+    _check_geometry_inputs(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits, kernel_size,
+                           interpolation, mapping, window)
     shape = (neighbors_index.shape[0], _taps(interpolation))
     return inp_positions.new_empty(shape), inp_positions.new_empty(shape, dtype=torch.int32)
 
 
 @torch.library.register_fake("lfcc::cconv_geometry_backward")
-def _geometry_backward_fake(grad_corner_weight, inp_positions, out_positions, extents, *args):
+def _geometry_backward_fake(grad_corner_weight, inp_positions, out_positions, extents, neighbors_index,
+                            neighbors_row_splits, kernel_size, interpolation, mapping, align_corners, window,
+                            normalize):
+    _check_geometry_inputs(inp_positions, out_positions, extents, neighbors_index, neighbors_row_splits, kernel_size,
+                           interpolation, mapping, window)
+    taps = _taps(interpolation)
+    torch._check(grad_corner_weight.dim() == 2 and grad_corner_weight.shape[0] == neighbors_index.shape[0]
+                 and grad_corner_weight.shape[1] == taps, lambda: f"grad_corner_weight must be [P, {taps}]")
     return torch.empty_like(inp_positions), torch.empty_like(out_positions), torch.empty_like(extents)
+
+
+def _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index,
+                        neighbors_row_splits) -> None:
+    torch._check(filters.dim() == 5, lambda: "filters must be [kz, ky, kx, Cin, Cout]")
+    torch._check(inp_features.dim() == 2 and inp_features.shape[1] == filters.shape[3],
+                 lambda: f"inp_features must be [Nin, Cin] with Cin = filters.shape[3] = {filters.shape[3]}")
+    _check_float("filters", filters)
+    torch._check(inp_features.dtype == filters.dtype and corner_weight.dtype == filters.dtype,
+                 lambda: "filters, features and corner weights must share one dtype")
+    torch._check(corner_index.dtype == torch.int32, lambda: "corner_index must be int32")
+    torch._check(corner_index.dim() == 2 and corner_index.shape[0] == neighbors_index.shape[0]
+                 and corner_weight.shape == corner_index.shape,
+                 lambda: "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)")
+    _check_csr(neighbors_index, neighbors_row_splits, neighbors_row_splits.shape[0] - 1)
 
 
 @torch.library.register_fake("lfcc::cconv_apply")
 def _apply_fake(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits):
+    _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
     return filters.new_empty((neighbors_row_splits.shape[0] - 1, filters.shape[4]))
 
 
 @torch.library.register_fake("lfcc::cconv_apply_backward")
 def _apply_backward_fake(grad_out, filters, inp_features, corner_index, corner_weight, neighbors_index,
                          neighbors_row_splits, output_mask):
+    _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
+    torch._check(grad_out.dim() == 2 and grad_out.shape[0] == neighbors_row_splits.shape[0] - 1
+                 and grad_out.shape[1] == filters.shape[4], lambda: "grad_out must be [Nq, Cout]")
     return (
         torch.empty_like(filters) if output_mask[0] else None,
         torch.empty_like(inp_features) if output_mask[1] else None,

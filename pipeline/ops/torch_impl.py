@@ -10,7 +10,7 @@ import math
 
 import torch
 
-from pipeline.ops.options import ConvOptions, Geometry, Neighbors
+from pipeline.ops.options import ConvOptions, Geometry, Neighbors, csr_rows
 
 _ELEMENTS_PER_CHUNK = 1 << 24
 
@@ -136,13 +136,8 @@ def interpolate(u: torch.Tensor, kernel_size, interpolation: str) -> tuple[torch
     return torch.stack(idxs, dim=1).to(torch.int32), torch.stack(ws, dim=1)
 
 
-def _rows(neighbors: Neighbors) -> torch.Tensor:
-    counts = neighbors.counts
-    return torch.repeat_interleave(torch.arange(counts.numel(), device=counts.device), counts)
-
-
 def cconv_geometry(inp_positions, out_positions, extents, neighbors: Neighbors, options: ConvOptions):
-    row = _rows(neighbors)
+    row = neighbors.rows
     d = inp_positions[neighbors.index] - out_positions[row]
     e = extents[row] if extents.dim() == 1 else extents
     e = e[:, None] if e.dim() == 1 else e
@@ -178,7 +173,7 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
         r1 = min(num_out, r0 + rows_per_chunk)
         p0, p1 = int(nbr.row_splits[r0]), int(nbr.row_splits[r1])
         counts = nbr.row_splits[r0 + 1:r1 + 1] - nbr.row_splits[r0:r1]
-        row = torch.repeat_interleave(torch.arange(r1 - r0, device=filters.device), counts)
+        row = csr_rows(counts)
         contrib = geometry.corner_weight[p0:p1, :, None] * inp_features[nbr.index[p0:p1]][:, None, :]
         flat = row[:, None] * taps + geometry.corner_index[p0:p1].long()
         patch = inp_features.new_zeros((r1 - r0) * taps, cin).index_add(0, flat.reshape(-1), contrib.reshape(-1, cin))

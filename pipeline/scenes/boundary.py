@@ -43,8 +43,7 @@ def _spaced_subset(points: np.ndarray, min_dist: float, rng) -> np.ndarray:
     """Indices of a maximal subset with no two points closer than min_dist."""
     p = torch.from_numpy(points)
     nb = radius_search(p, p, min_dist, ignore_query_point=True)
-    row = torch.repeat_interleave(torch.arange(len(points)), nb.counts)
-    col = nb.index
+    row, col = nb.rows, nb.index
     prio = torch.from_numpy(rng.permutation(len(points)).astype(np.int64))
     alive = torch.ones(len(points), dtype=torch.bool)
     chosen = torch.zeros(len(points), dtype=torch.bool)
