@@ -1,6 +1,7 @@
 """Evaluation: metrics against hand-computed cases, the protocol's frame alignment, and `lfcc eval` end to end."""
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -129,10 +130,41 @@ def test_two_step_errors_average_over_scene_frame_pairs():
     assert s["n1_mm"] == pytest.approx(3.0) and s["n2_mm"] == pytest.approx(6.0)  # not the mean of scene means (3.5)
 
 
-def test_timing_fields_are_present_and_positive():
-    scene = ballistic_scene()
-    t = protocol.timing(protocol.Stepper(CConvNet().eval(), scene, "cpu"), 5, repeats=3)
-    assert t["inference_ms"] > 0 and t["nns_ms"] > 0 and t["particles"] == 60
+class Sleeping(protocol.Stepper):
+    """A step that takes 20 ms and a search that takes 5 ms, counting the calls."""
+
+    def __init__(self, scene):
+        super().__init__(None, scene, "cpu")
+        self.calls = {"step": 0, "search": 0}
+
+    def __call__(self, pos, vel):
+        self.calls["step"] += 1
+        time.sleep(0.02)
+        return pos, vel
+
+    def search(self, pos, vel):
+        self.calls["search"] += 1
+        time.sleep(0.005)
+
+
+def test_timing_measures_the_step_and_its_search_apart():
+    stepper = Sleeping(ballistic_scene())
+    t = protocol.timing(stepper, 5, repeats=3)
+    assert stepper.calls == {"step": 3 + protocol.WARMUP, "search": 3 + protocol.WARMUP}  # warm-up untimed
+    low, high = t["inference_range_ms"]
+    assert 20 <= low <= t["inference_ms"] <= high < 1000  # the median of what was timed, in ms
+    assert 5 <= t["nns_ms"] < 1000 and t["nns_ms"] < t["inference_ms"]
+    assert t["particles"] == 60 and t["frame"] == 5
+
+
+def test_timing_of_the_network_includes_its_search():
+    t = protocol.timing(protocol.Stepper(CConvNet().eval(), ballistic_scene(), "cpu"), 5, repeats=3)
+    assert 0 < t["nns_ms"] and 0 < t["inference_range_ms"][0] <= t["inference_ms"]
+
+
+def test_the_gravity_only_baseline_has_no_search_to_time():
+    with pytest.raises(TypeError, match="no network"):
+        protocol.GravityOnly(ballistic_scene(), "cpu").search(None, None)
 
 
 @pytest.mark.slow

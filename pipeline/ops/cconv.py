@@ -60,7 +60,26 @@ def _check_same(kind: str, **tensors: torch.Tensor) -> None:
 
 def radius_search(points: torch.Tensor, queries: torch.Tensor, radius: float,
                   ignore_query_point: bool = False, backend: str = "auto") -> Neighbors:
-    """For each query, the points within `radius` (inclusive): CSR row_splits, index, squared distance."""
+    """For each query, the points within `radius` (inclusive), as CSR neighbour lists.
+
+    Args:
+        points: Tensor of shape (N, 3), float32 or float64, finite: the points searched.
+        queries: Tensor of shape (M, 3), the same dtype and device as points, finite.
+        radius: positive finite float; a point at exactly `radius` is a neighbour (|d|^2 is rounded as
+            csrc/radius_search/radius_search.h fixes, the same on every backend).
+        ignore_query_point: leave out points identical to the query (a particle is not its own neighbour).
+        backend: "auto" (compiled kernels on CPU, the PyTorch implementation elsewhere), "compiled" or "torch".
+
+    Returns:
+        Neighbors(row_splits, index, sqdist): row_splits of shape (M + 1,) int64, rising from 0 to P, so query
+        q's neighbours are index[row_splits[q]:row_splits[q + 1]]; index of shape (P,) int64, the points
+        ascending within each query; sqdist of shape (P,) in the points' dtype, their squared distances.
+        No gradient flows through the search.
+
+    Raises:
+        TypeError / ValueError naming the argument for a wrong type, shape, dtype, device, a non-finite
+        coordinate or radius.
+    """
     _check_positions("points", points)
     _check_positions("queries", queries)
     _check_same("dtype", points=points, queries=queries)
@@ -108,7 +127,29 @@ def _check_neighbors(neighbors: Neighbors, num_inp: int, num_out: int) -> None:
 
 def cconv_geometry(inp_positions: torch.Tensor, out_positions: torch.Tensor, extents,
                    neighbors: Neighbors, options: ConvOptions = ConvOptions(), backend: str = "auto") -> Geometry:
-    """Filter taps and weights of every neighbour pair; share the result between layers on the same points."""
+    """The filter taps and weights of every neighbour pair (mapping, interpolation, window and
+    normalisation folded in); share the result between layers on the same point sets.
+
+    Args:
+        inp_positions: Tensor of shape (N, 3), float32 or float64, finite: the points carrying features.
+        out_positions: Tensor of shape (M, 3), the same dtype and device: where the convolution is evaluated.
+        extents: the filter ball's diameter: a positive float, or a Tensor of shape (M,) with one per output
+            point; a pair farther apart than extent / 2 gets zero weight.
+        neighbors: Neighbors of each output point among the input points (radius_search(inp_positions,
+            out_positions, extent / 2)), row_splits of shape (M + 1,) and index of shape (P,), int64.
+        options: ConvOptions (kernel_size (kz, ky, kx), interpolation, mapping, align_corners, window,
+            normalize), Open3D's ContinuousConv semantics.
+        backend: "auto", "compiled" or "torch".
+
+    Returns:
+        Geometry(neighbors, corner_index, corner_weight): corner_index of shape (P, C) int32, flat indices
+        into the kz * ky * kx taps; corner_weight of shape (P, C) in the positions' dtype, C = 8 taps per pair
+        (1 for nearest). Differentiable with respect to inp_positions, out_positions and extents.
+
+    Raises:
+        TypeError / ValueError naming the argument for a wrong type, shape, dtype, device, non-finite
+        positions, non-positive extents or neighbour lists that do not fit the points.
+    """
     _check_positions("inp_positions", inp_positions)
     _check_positions("out_positions", out_positions)
     _check_same("dtype", inp_positions=inp_positions, out_positions=out_positions)
@@ -144,12 +185,27 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
 
 
 class ContinuousConv(nn.Module):
-    """Continuous convolution layer (paper eq. 7; Open3D ContinuousConv semantics).
+    """Continuous convolution layer (paper eq. 7; Open3D ContinuousConv semantics):
+    out[q] = sum over q's neighbours p of a(x_p, x_q) W(Lambda(x_p - x_q)) f[p] (+ bias).
+
+    Args:
+        in_channels, out_channels: feature widths Cin and Cout.
+        kernel_size: (kz, ky, kx) filter taps; the kernel Parameter has shape (kz, ky, kx, Cin, Cout).
+        extent: the filter ball's diameter (a float), used when forward gets no extents.
+        interpolation, mapping, align_corners, window, normalize: ConvOptions (their defaults: the paper's).
+        bias: add a learned bias of shape (Cout,).
+        ignore_query_points: leave each output point out of its own neighbours when searching here.
+        backend: "auto", "compiled" or "torch".
+        init_scale: the kernel is initialised uniformly in [-init_scale, init_scale].
 
     forward(inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
-    pass `geometry` (from `cconv_geometry`) to share one step's geometry between layers, or
-    `neighbors` (from `radius_search`) to share the search; otherwise both are computed here
-    with radius extent / 2.
+        inp_features: Tensor of shape (N, Cin); inp_positions: (N, 3); out_positions: (M, 3), one float dtype.
+        extents: a float or a Tensor of shape (M,); defaults to the constructor's extent.
+        neighbors: Neighbors from radius_search (shares a search); geometry: a Geometry from cconv_geometry
+            (shares one step's geometry between layers; extents and neighbors are then not used).
+        Otherwise the search (radius extent / 2) and the geometry are computed here.
+        Returns a Tensor of shape (M, Cout), differentiable in the features, the kernel and (through the
+        geometry) the positions and extents.
     """
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size=(4, 4, 4), extent: float | None = None,

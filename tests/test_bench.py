@@ -1,0 +1,75 @@
+"""`lfcc bench` pieces: the bench scene, the network's layer inputs, one row of ops timings, the training
+iteration, the tables; and our network against the same network on Open3D's ops where Open3D is installed."""
+import math
+
+import pytest
+import torch
+
+from pipeline.bench import ops, train
+from pipeline.model.cconv_net import CConvNet
+
+
+def test_bench_scene_is_a_fluid_lattice_between_walls_that_touch_it():
+    pos, vel, box, normals = ops.bench_scene(100)
+    assert pos.shape == vel.shape == (100, 3) and box.shape == normals.shape and len(box) > 100
+    torch.testing.assert_close(normals.norm(dim=1), torch.ones(len(box)))
+    lo, hi = pos.min(0).values, pos.max(0).values
+    assert box[:, 1].min() == pytest.approx(float(lo[1]) - 0.025) and box[:, 1].max() <= float(hi[1]) + 0.025
+    assert (box[:, 0].min(), box[:, 0].max()) == pytest.approx((float(lo[0]) - 0.025, float(hi[0]) + 0.025))
+    side = math.ceil(100 ** (1 / 3))
+    assert float((hi - lo).max()) == pytest.approx((side - 1) * ops.SPACING, abs=0.5 * ops.SPACING)
+    torch.testing.assert_close(ops.bench_scene(100)[0], pos)  # seeded: every run times the same scene
+
+
+def test_layer_inputs_are_what_the_forward_gives_each_convolution():
+    torch.manual_seed(0)
+    net = CConvNet().eval()
+    pos, vel, box, normals = ops.bench_scene(60)
+    inputs = ops.layer_inputs(net, pos, vel, box, normals)
+    assert list(inputs) == list(ops.LAYERS)
+    feats, inp, geometry = inputs["conv3"]
+    with torch.no_grad():
+        rebuilt = (net.conv3(feats, inp, pos, geometry=geometry) + net.dense3(feats)) / 128
+        torch.testing.assert_close(rebuilt, net(pos, vel, box, normals))
+    assert inputs["conv0_obstacle"][0] is normals and inputs["conv0_obstacle"][1] is box
+    assert inputs["conv1"][0].shape == (60, 3 * net.shape.channels[0])
+    assert not any(getattr(net, name)._forward_pre_hooks for name in ops.LAYERS)  # the hooks are gone afterwards
+
+
+def test_one_ops_row_times_every_layer_and_path():
+    row = ops.bench_size(40, repeats=1, warmup=0, with_open3d=False, with_reference=True)
+    assert row["fluid"] == 40 and row["fluid_neighbors_mean"] > 0 and row["boundary_neighbors_mean"] > 0
+    assert set(row["search_ms"]) == {"ours", "torch"} and set(row["frame_forward_ms"]) == {"ours", "torch"}
+    assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads"}
+    assert set(row["layers"]) == set(ops.LAYERS) and row["layers"]["conv1"]["shape"] == "96->64"
+    assert all(v > 0 for d in (row["search_ms"], row["frame_forward_ms"]) for v in d.values())
+    table = ops.markdown([row])
+    frames = table.splitlines()[2]
+    assert frames.startswith(f"| 40 | {row['boundary']} | ") and frames.endswith("| – | – | – |")  # no O3D: no ratio
+    assert f"{row['search_ms']['ours']:.1f} / – / {row['search_ms']['torch']:.1f}" in frames
+    assert table.count("| 40 | conv") == len(ops.LAYERS)
+    assert ops.ratio(row, "search_ms") is None  # no Open3D column: no ratio
+
+
+def test_training_iteration_takes_an_adam_step_on_the_paper_loss():
+    window = train.bench_window(30, 1 / 50)
+    torch.testing.assert_close(window["pos1"], window["pos0"] + window["vel0"] / 50
+                               + 0.5 * torch.tensor([0.0, -9.81, 0.0]) / 50 ** 2)
+    net = CConvNet()
+    before = [p.detach().clone() for p in net.parameters()]
+    train.iteration(net, window, position_gradients=True)()
+    assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters()))
+    row = {"fluid": 30, "boundary": 10, "threads": 1, "ours_it_per_s": 4.0, "ours_no_position_grads_it_per_s": 5.0,
+           "open3d_it_per_s": 2.0}
+    assert "| 30 | 10 | 1 | 4.00 | 5.00 | 2.00 | 2.00 |" in train.markdown([row])
+
+
+def test_our_network_matches_the_same_network_on_open3d():
+    pytest.importorskip("open3d.ml.torch", reason="Open3D is not installed: nothing to compare our ops with")
+    torch.manual_seed(0)
+    net = CConvNet().eval()
+    pos, vel, box, normals = ops.bench_scene(500)
+    o3d = ops.open3d_network(net)
+    with torch.no_grad():
+        ours, theirs = net(pos, vel, box, normals), o3d(pos, vel, box, normals)
+    assert float((ours - theirs).abs().max()) < 1e-5 * max(1.0, float(ours.abs().max()))
