@@ -7,6 +7,7 @@ import torch
 
 from pipeline.bench import ops, train
 from pipeline.model.cconv_net import CConvNet
+from pipeline.ops import ConvOptions, cconv_apply, cconv_geometry, radius_search
 
 
 def test_bench_scene_is_a_fluid_lattice_between_walls_that_touch_it():
@@ -73,3 +74,52 @@ def test_our_network_matches_the_same_network_on_open3d():
     with torch.no_grad():
         ours, theirs = net(pos, vel, box, normals), o3d(pos, vel, box, normals)
     assert float((ours - theirs).abs().max()) < 1e-5 * max(1.0, float(ours.abs().max()))
+
+
+class FakeML3D:
+    """Open3D's ml.torch layers as the bench calls them (their keywords), computed by our ops: holds the
+    Open3D variant's wiring (weights copied, CConvNet's forward, layers searching for themselves)."""
+
+    class layers:
+        class ContinuousConv(torch.nn.Module):
+            def __init__(self, in_channels, filters, kernel_size, align_corners, coordinate_mapping, interpolation,
+                         normalize, radius_search_ignore_query_points, window_function):
+                super().__init__()
+                self.kernel = torch.nn.Parameter(torch.zeros(*kernel_size, in_channels, filters))
+                self.bias = torch.nn.Parameter(torch.zeros(filters))
+                self.options = ConvOptions(tuple(kernel_size), interpolation, coordinate_mapping, align_corners,
+                                           "poly6" if window_function else "none", normalize)
+                self.searches = 0
+
+            def forward(self, inp_features, inp_positions, out_positions, extents, user_neighbors_index=None,
+                        user_neighbors_row_splits=None, user_neighbors_importance=None):
+                if user_neighbors_index is None:
+                    self.searches += 1
+                    nb = radius_search(inp_positions, out_positions, extents / 2, ignore_query_point=True)
+                else:
+                    nb = radius_search(inp_positions, out_positions, extents / 2, ignore_query_point=True)
+                    assert torch.equal(nb.index, user_neighbors_index.long())
+                geometry = cconv_geometry(inp_positions, out_positions, extents, nb, self.options)
+                return cconv_apply(self.kernel, inp_features, geometry) + self.bias
+
+        class FixedRadiusSearch:
+            def __init__(self, return_distances, ignore_query_point):
+                self.ignore = ignore_query_point
+
+            def __call__(self, points, queries, radius):
+                return radius_search(points, queries, radius, ignore_query_point=self.ignore)
+
+
+def test_the_open3d_variant_is_our_network_on_other_layers():
+    torch.manual_seed(0)
+    net = CConvNet().eval()
+    pos, vel, box, normals = ops.bench_scene(80)
+    o3d = ops.Open3DNetwork(FakeML3D, net).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(o3d(pos, vel, box, normals), net(pos, vel, box, normals))
+        assert [getattr(o3d, n).layer.searches for n in ops.LAYERS] == [1] * 5  # each layer searched once
+        feats, inp, geometry = ops.layer_inputs(net, pos, vel, box, normals)["conv1"]
+        torch.testing.assert_close(o3d.conv1(feats, inp, pos, neighbors=geometry.neighbors),
+                                   net.conv1(feats, inp, pos, geometry=geometry))
+    window = train.bench_window(80, 1 / 50)
+    train.iteration(o3d, window, position_gradients=False)()  # the loss's step runs on the Open3D variant

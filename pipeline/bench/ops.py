@@ -47,7 +47,9 @@ def bench_scene(n_fluid: int, particle_radius: float = 0.025, seed: int = 0):
 
 
 class Open3DConv(nn.Module):
-    """Open3D's ContinuousConv as a CConvNet layer, on the neighbour lists of the geometry it is given."""
+    """Open3D's ContinuousConv as a CConvNet layer. In the network it searches its own neighbours, as the
+    reference (DLF) does in each of its convolutions; given neighbour lists (the per-layer timings), it
+    takes them, with the window as their importance."""
 
     def __init__(self, ml3d, in_channels: int, out_channels: int, shape: ModelConfig):
         super().__init__()
@@ -58,21 +60,24 @@ class Open3DConv(nn.Module):
             align_corners=shape.align_corners, coordinate_mapping=shape.mapping, interpolation=shape.interpolation,
             normalize=shape.normalize, radius_search_ignore_query_points=True, window_function=self.window)
 
-    def forward(self, inp_features, inp_positions, out_positions, geometry: Geometry):
-        nb = geometry.neighbors
-        importance = self.window(nb.sqdist / (0.5 * self.extent) ** 2) if self.window else None
+    def forward(self, inp_features, inp_positions, out_positions, geometry=None, neighbors: Neighbors | None = None):
+        if neighbors is None:
+            return self.layer(inp_features, inp_positions, out_positions, extents=self.extent)
+        importance = self.window(neighbors.sqdist / (0.5 * self.extent) ** 2) if self.window else None
         return self.layer(inp_features, inp_positions, out_positions, extents=self.extent,
-                          user_neighbors_index=nb.index.to(torch.int32), user_neighbors_row_splits=nb.row_splits,
-                          user_neighbors_importance=importance)
+                          user_neighbors_index=neighbors.index.to(torch.int32),
+                          user_neighbors_row_splits=neighbors.row_splits, user_neighbors_importance=importance)
 
 
 def poly6(r_sqr):
     return torch.clamp((1 - r_sqr) ** 3, 0, 1)
 
 
+SEARCH_IN_LAYERS = StepGeometry(None, None)  # Open3D's layers search for themselves
+
+
 class Open3DNetwork(CConvNet):
-    """The same network (CConvNet's forward, weights copied from `net`) on Open3D's layers and its
-    FixedRadiusSearch: one search per point-set pair per step, as ours."""
+    """The same network (CConvNet's forward, weights copied from `net`) on Open3D's layers."""
 
     def __init__(self, ml3d, net: CConvNet):
         super().__init__(net.shape, conv_factory=lambda cin, cout: Open3DConv(ml3d, cin, cout, net.shape))
@@ -85,15 +90,18 @@ class Open3DNetwork(CConvNet):
                 else:
                     getattr(self, name).load_state_dict(module.state_dict())
 
-    def search(self, points, queries, radius: float) -> Neighbors:
-        found = self.radius_search(points, queries, radius)
-        return Neighbors(found.neighbors_row_splits, found.neighbors_index.long(), found.neighbors_distance)
+    def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None):
+        return super().forward(pos, vel, box, box_normals, viscosity, geometry=geometry or SEARCH_IN_LAYERS)
 
     def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
-        """Neighbour lists only: Open3D's layers map them to filter taps themselves."""
-        radius = 0.5 * self.shape.extent
-        return StepGeometry(Geometry(self.search(pos, pos, radius), None, None),
-                            Geometry(self.search(box, pos, radius), None, None))
+        """Our neighbour lists, for what the step returns (the loss's neighbour counts): no taps, the
+        layers search and map for themselves."""
+        nb_fluid, nb_box = self.neighbor_search(pos, box)
+        return StepGeometry(Geometry(nb_fluid, None, None), Geometry(nb_box, None, None))
+
+    def search(self, points, queries, radius: float):
+        """Open3D's FixedRadiusSearch alone (the search timing)."""
+        return self.radius_search(points, queries, radius)
 
 
 def open3d_network(net: CConvNet) -> Open3DNetwork | None:
@@ -169,11 +177,11 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
         if o3d:
             def o3d_fwd():
                 with torch.no_grad():
-                    getattr(o3d, name)(feats, inp, pos, geometry=geo)
+                    getattr(o3d, name)(feats, inp, pos, neighbors=geo.neighbors)
 
             def o3d_fb():
                 f = feats.detach().requires_grad_()
-                getattr(o3d, name)(f, inp, pos, geometry=geo).sum().backward()
+                getattr(o3d, name)(f, inp, pos, neighbors=geo.neighbors).sum().backward()
             entry["open3d_forward_ms"], entry["open3d_fwd_bwd_ms"] = t(o3d_fwd), t(o3d_fb)
         row["layers"][name] = entry
 
