@@ -1,4 +1,5 @@
-"""The output root and its stable sub-folders: the one place that knows the layout."""
+"""The output root and its layout: the sub-folders (Paths) and the folders of the stages' outputs (scenes_dir,
+job_dir, model_dir, eval_dir, rollout_dir); safe names, the one atomic write and the one folder deletion."""
 from __future__ import annotations
 
 import contextlib
