@@ -249,6 +249,10 @@ class DatasetConfig:
 
 @dataclass
 class ModelConfig:
+    """The network's shape: CConvNet takes it; its convolution keys (kernel_size ... normalize) are ConvOptions'
+    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/test_config.py holds them
+    equal: this module imports no torch)."""
+
     name: str = "cconv"  # cconv | pcnn
     kernel_size: list[int] = field(default_factory=lambda: [4, 4, 4])
     channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])

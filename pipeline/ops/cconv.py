@@ -208,12 +208,14 @@ class ContinuousConv(nn.Module):
         geometry) the positions and extents.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size=(4, 4, 4), extent: float | None = None,
-                 interpolation: str = "linear", mapping: str = "ball_to_cube_volume_preserving",
-                 align_corners: bool = True, window: str = "poly6", normalize: bool = False, bias: bool = True,
+    def __init__(self, in_channels: int, out_channels: int, kernel_size=ConvOptions.kernel_size,
+                 extent: float | None = None, interpolation: str = ConvOptions.interpolation,
+                 mapping: str = ConvOptions.mapping, align_corners: bool = ConvOptions.align_corners,
+                 window: str = ConvOptions.window, normalize: bool = ConvOptions.normalize, bias: bool = True,
                  ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05):
         super().__init__()
-        self.options = ConvOptions(tuple(kernel_size), interpolation, mapping, align_corners, window, normalize)
+        self.options = ConvOptions(kernel_size=tuple(kernel_size), interpolation=interpolation, mapping=mapping,
+                                   align_corners=align_corners, window=window, normalize=normalize)
         self.in_channels, self.out_channels = in_channels, out_channels
         self.extent, self.ignore_query_points, self.backend = extent, ignore_query_points, backend
         self.kernel = nn.Parameter(torch.empty(*self.options.kernel_size, in_channels, out_channels))
