@@ -153,7 +153,8 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
     for k, s in enumerate(dataset):
         if k >= limit:
             break
-        predicted = window_steps(model, to_device(s, device))
+        s = to_device(s, device)
+        predicted = window_steps(model, s)
         if len(predicted) < 2:  # step 1 diverged: no step 2 from non-finite positions
             errs[0].append(math.inf)
             errs[1].append(math.inf)
