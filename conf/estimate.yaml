@@ -9,5 +9,3 @@ defaults:
   - train: default
   - estimate: default
   - _self_
-
-stage: estimate

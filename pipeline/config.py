@@ -1,6 +1,8 @@
-"""Structured configs (dataclasses) of every stage, registered with Hydra's ConfigStore.
+"""Structured configs (dataclasses) of every stage, registered with Hydra's ConfigStore: every default
+lives here, once, with its reason; the YAML files in conf/ are presets that change some of them
+(each group's default.yaml changes none: tests/test_config.py holds it to its schema).
 
-Each stage's primary config in conf/ starts from `schema/<stage>`, so an unknown key
+Each stage's primary config in conf/ starts from `schema_<stage>`, so an unknown key
 or a wrong type fails at composition, and `validate` (OmegaConf.to_object, which runs
 each dataclass's __post_init__) rejects out-of-range values, naming the key and what
 is allowed. Both happen before any work, with exit code 2 (see cli.py).
@@ -15,18 +17,15 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline.errors import ConfigError
+from pipeline.groundtruth import effects, splishsplash
 from pipeline.paths import safe_name
+from pipeline.scenes import containers, shapes
 
-CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",
-              "ramp_step", "cylinder")
-SHAPES = ("cube", "sphere", "torus", "cone", "cylinder")
-BOUNDARY_METHODS = ("akinci_2012", "koschier_2017", "bender_2019", "nogina_sellan_2026")
-VISCOSITY_METHODS = ("standard", "bender_koschier_2017", "peer_2015", "peer_2016", "takahashi_2015", "weiler_2018")
-SURFACE_TENSION_METHODS = ("becker_2007", "akinci_2013", "he_2014", "jeske_2023", "zorilla_2020")
-VORTICITY_METHODS = ("micropolar_bender_2017", "vorticity_confinement", "liu_2021")
-DRAG_METHODS = ("macklin_2014", "gissler_2017")
-
-
+# the names config values may take, from the modules that implement them
+CONTAINERS = tuple(containers.CONTAINERS)
+SHAPES = shapes.SHAPES
+BOUNDARY_METHODS = tuple(splishsplash.BOUNDARY_METHODS)
+EFFECT_METHODS = {effect: tuple(methods) for effect, (_, methods, _) in effects.EFFECTS.items()}
 
 
 def _choice(key: str, value: Any, allowed) -> None:
@@ -86,7 +85,7 @@ class ViscosityConfig:
     max_error: Optional[float] = None
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.viscosity.method", self.method, VISCOSITY_METHODS)
+        _choice("scene.effects.viscosity.method", self.method, EFFECT_METHODS["viscosity"])
         _range("scene.effects.viscosity.coefficient", self.coefficient, low=0.0)
 
 
@@ -96,7 +95,7 @@ class SurfaceTensionConfig:
     coefficient: float = 0.05
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.surface_tension.method", self.method, SURFACE_TENSION_METHODS)
+        _choice("scene.effects.surface_tension.method", self.method, EFFECT_METHODS["surface_tension"])
         _positive("scene.effects.surface_tension.coefficient", self.coefficient, strict=False)
 
 
@@ -106,7 +105,7 @@ class VorticityConfig:
     coefficient: float = 0.01
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.vorticity.method", self.method, VORTICITY_METHODS)
+        _choice("scene.effects.vorticity.method", self.method, EFFECT_METHODS["vorticity"])
         _positive("scene.effects.vorticity.coefficient", self.coefficient, strict=False)
 
 
@@ -116,7 +115,7 @@ class DragConfig:
     coefficient: float = 0.01
 
     def __post_init__(self) -> None:
-        _choice("scene.effects.drag.method", self.method, DRAG_METHODS)
+        _choice("scene.effects.drag.method", self.method, EFFECT_METHODS["drag"])
         _positive("scene.effects.drag.coefficient", self.coefficient, strict=False)
 
 
@@ -224,7 +223,7 @@ class DatasetConfig:
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)
-    workers: int = 1  # scenes simulated at once, each in its own process
+    workers: int = 2  # scenes simulated at once, each in its own process
     # this job runs the scenes with index % parts == part (multirun: dataset.part=0,1,2 dataset.parts=3)
     part: int = 0
     parts: int = 1
@@ -251,6 +250,10 @@ class DatasetConfig:
 
 @dataclass
 class ModelConfig:
+    """The network's shape: CConvNet takes it; its convolution keys (kernel_size ... normalize) are ConvOptions'
+    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/test_config.py holds them
+    equal: this module imports no torch)."""
+
     name: str = "cconv"  # cconv | pcnn
     kernel_size: list[int] = field(default_factory=lambda: [4, 4, 4])
     channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])
@@ -278,6 +281,11 @@ class ModelConfig:
         _positive("model.particle_radius", self.particle_radius)
         _positive("model.radius_scale", self.radius_scale)
 
+    @property
+    def extent(self) -> float:
+        """Filter ball diameter: 1.5 * 6 * r = 0.225 m for the paper's network."""
+        return self.radius_scale * 6 * self.particle_radius
+
 
 @dataclass
 class TrainConfig:
@@ -293,7 +301,6 @@ class TrainConfig:
     checkpoint_every: int = 1000
     validate_every: int = 1000
     shuffle_buffer: int = 512
-    num_workers: int = 0
     seed: int = 0
     device: str = "cpu"
     # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
@@ -306,7 +313,6 @@ class TrainConfig:
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
                     "checkpoint_every", "validate_every", "shuffle_buffer"):
             _positive(f"train.{key}", getattr(self, key))
-        _positive("train.num_workers", self.num_workers, strict=False)
 
 
 @dataclass
@@ -319,6 +325,7 @@ class EvalConfig:
     sequence_end_frames: int = 10
     timing_repeats: int = 5
     max_scenes: Optional[int] = None
+    device: str = "${train.device}"  # cpu, cuda or cuda:N; by default where the model trained
 
     def __post_init__(self) -> None:
         _choice("eval.split", self.split, ("train", "valid", "test"))
@@ -426,7 +433,6 @@ class BenchConfig:
 class _Common:
     paths: PathsConfig = field(default_factory=PathsConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    stage: str = "?"
 
 
 @dataclass

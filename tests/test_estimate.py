@@ -9,19 +9,20 @@ import torch
 from omegaconf import OmegaConf
 
 from conftest import run_lfcc
-from pipeline.config import EstimateConfig
+from pipeline.config import EstimateConfig, ModelConfig
 from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
 from pipeline.evaluate.protocol import Scene
-from pipeline.model.cconv_net import CConvNet, NetworkShape
+from pipeline.model.cconv_net import CConvNet
 from pipeline.model.integrate import step
 
 TRUE_NU = 0.17
+DT, GRAVITY = 1 / 50, (0.0, -9.81, 0.0)
 
 
 def toy_net() -> CConvNet:
     """A viscosity network whose output depends strongly on nu (its nu input weights scaled up)."""
     torch.manual_seed(0)
-    net = CConvNet(NetworkShape(use_viscosity=True)).double()
+    net = CConvNet(ModelConfig(use_viscosity=True)).double()
     with torch.no_grad():
         net.dense0_fluid.weight[:, 4] *= 20.0
         net.conv0_fluid.kernel[..., 4, :] *= 20.0
@@ -42,11 +43,10 @@ def observed(net, frames: int = 6) -> Scene:
     ps, vs = [p.numpy()], [v.numpy()]
     with torch.no_grad():
         for _ in range(frames - 1):
-            p, v, _ = step(net, p, v, box_t, normals_t, torch.tensor(TRUE_NU, dtype=torch.float64))
+            p, v, _ = step(net, p, v, box_t, normals_t, torch.tensor(TRUE_NU, dtype=torch.float64), DT, GRAVITY)
             ps.append(p.numpy())
             vs.append(v.numpy())
-    return Scene("toy", np.stack(ps), np.stack(vs), box_t, normals_t, TRUE_NU, None, 0.025, 1 / 50,
-                 (0.0, -9.81, 0.0))
+    return Scene("toy", np.stack(ps), np.stack(vs), box_t, normals_t, TRUE_NU, None, 0.025, DT, GRAVITY)
 
 
 def ecfg(**changes):

@@ -7,7 +7,8 @@ import torch
 
 from conftest import run_lfcc
 from pipeline.errors import UserInputError
-from pipeline.model.cconv_net import CConvNet, NetworkShape
+from pipeline.config import ModelConfig
+from pipeline.model.cconv_net import CConvNet
 from pipeline.rollout.simulate import Rollout
 from test_rollout import SMALL, cube, scene
 
@@ -17,7 +18,7 @@ class SeenViscosity(torch.nn.Module):
 
     def __init__(self, use_viscosity=True):
         super().__init__()
-        self.net = CConvNet(NetworkShape(channels=SMALL.channels, use_viscosity=use_viscosity))
+        self.net = CConvNet(ModelConfig(channels=list(SMALL.channels), use_viscosity=use_viscosity))
         self.shape, self.seen = self.net.shape, []
 
     def geometry(self, pos, box):

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.evaluate.protocol import Scene
-from pipeline.model.integrate import step
+from pipeline.model.integrate import finite, step, steps
 
 MM2 = 1.0e6  # m^2 -> mm^2: a loss of order one for the optimiser
 
@@ -49,14 +49,16 @@ class WindowLoss:
                            torch.from_numpy(scene.velocities[f]).to(device, dtype)) for f in frames}
 
     def __call__(self, nu: torch.Tensor) -> torch.Tensor:
+        def one(pos, vel):
+            return step(self.net, pos, vel, self.box, self.normals, nu, self.scene.dt, self.scene.gravity,
+                        self.position_gradients)
+
         total = nu.new_zeros(())
         for f in self.starts:
-            pos, vel = self.frames[f]
-            for j in range(1, self.window + 1):
-                pos, vel, _ = step(self.net, pos, vel, self.box, self.normals, nu, dt=self.scene.dt,
-                                   gravity=self.scene.gravity, position_gradients=self.position_gradients)
-                if not bool(torch.isfinite(pos).all()):  # no neighbour search on it: the loss is non-finite
-                    return nu * math.nan
+            rolled = list(steps(one, *self.frames[f], self.window))
+            if len(rolled) < self.window or not finite(rolled[-1][0]):  # diverged: the loss is non-finite
+                return nu * math.nan
+            for j, (pos, *_) in enumerate(rolled, 1):
                 total = total + (pos - self.frames[f + j][0]).square().sum(-1).mean()
         return MM2 * total / (len(self.starts) * self.window)
 

@@ -20,14 +20,14 @@ import torch
 from omegaconf import OmegaConf
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
 from pipeline.evaluate.protocol import load_scene
-from pipeline.model.checkpoint import load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.store.zarr_store import Store
+from pipeline.timing import machine
+from pipeline.train.checkpoint import load_model
 
 # Table 3 of Ummenhofer et al. (2020): true viscosity -> (mean estimate, mean relative error %)
 PAPER_TABLE3 = {0.044: (0.027, 38.377), 0.127: (0.150, 18.542), 0.174: (0.202, 15.604), 0.233: (0.255, 9.568),
@@ -191,7 +191,7 @@ def plot(results: list[dict], modes: list[str], path: Path) -> Path:
     return path
 
 
-def header(tm, store: Store, cfg, wall_s: float) -> str:
+def header(tm, store: Store, cfg, results: list[dict], wall_s: float) -> str:
     e = cfg.estimate
     return (f"Table 3: viscosity estimated by backpropagation through {tm.title} (iteration {tm.iteration}) on "
             f"{store.label}, {e.split} split. Each scene: {e.starts} random initial values in "
@@ -199,7 +199,9 @@ def header(tm, store: Store, cfg, wall_s: float) -> str:
             f"L-BFGS for up to {e.iterations} iterations; loss: mean squared particle distance "
             f"over windows of {e.window} learned steps from frames {list(e.start_frames)}. Relative error: mean "
             f"over the starts of |estimate - true| / true. Modes: "
-            + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in e.gradients) + f". Took {wall_s:.0f} s.")
+            + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in e.gradients)
+            + f". Optimisation time: {sum(r['wall_s'] for r in results):.0f} s summed over the scenes and modes "
+            f"(this run: {wall_s:.0f} s; results of earlier runs reused).")
 
 
 def run(cfg) -> Path:
@@ -225,7 +227,7 @@ def run(cfg) -> Path:
                 tr.log_metrics({f"{r['mode']}_{sid}_{k}": r[k] for k in ("mean", "relative_error", "diverged")
                                 if r[k] is not None and math.isfinite(r[k])})
         wall_s = time.perf_counter() - start
-        text = header(tm, store, cfg, wall_s) + "\n\n" + table3(results, modes)
+        text = header(tm, store, cfg, results, wall_s) + "\n\n" + table3(results, modes)
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "iteration": tm.iteration, "model_run_id": tm.run_id, "store": str(store.path), "wall_s": wall_s,
                 "estimate": OmegaConf.to_container(ecfg, resolve=True)}

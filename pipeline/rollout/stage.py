@@ -1,7 +1,7 @@
 """`lfcc rollout`: the learned simulator on one scene, measured, exported and rendered.
 
 rollout.scene is a SceneSpec JSON or a preset name (conf/rollout/scenes/); the model is
-rollout.checkpoint (model.checkpoint.load_model). Outputs go to
+rollout.checkpoint (pipeline.train.checkpoint.load_model). Outputs go to
 <paths.rollouts>/<model label>/<scene id>/ (frames.csv, summary.json, the exports, png/,
 rollout.gif) and to an MLflow rollout run nested under the model's training run. With
 `+suite=...` the stage runs the stability suite instead (pipeline.rollout.stability).
@@ -18,11 +18,11 @@ import torch
 from tqdm import tqdm
 
 from pipeline import tables, tracking
-from pipeline.bench.timing import machine
+from pipeline.timing import machine
 from pipeline.errors import NonFiniteState, UserInputError
-from pipeline.model.checkpoint import load_model
+from pipeline.train.checkpoint import load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import CONF_DIR, Paths, atomic_write_text
+from pipeline.paths import CONF_DIR, atomic_write_text, rollout_dir
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures, csv_rows, speed_bound, summarize
 from pipeline.rollout.render import Renderer, gif, view_bounds
@@ -110,7 +110,7 @@ def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
 
 def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
     rcfg = cfg.rollout
-    out = Paths.from_config(cfg.paths).rollouts / tm.label / spec.scene_id
+    out = rollout_dir(cfg, tm.label, spec.scene_id)
     steps = rcfg.frames or spec.num_frames - 1
     tags = {"lfcc.model": tm.label, "lfcc.scene": spec.scene_id, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
