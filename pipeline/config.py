@@ -351,6 +351,8 @@ class SuiteConfig:
     max_frames: Optional[int] = None  # cap every scene's frames (a quick run); None: each spec's duration
     density_every: int = 5
     thresholds: dict[str, Threshold] = field(default_factory=dict)
+    # {moved scene: its twin}: the moved scene's positions less its offset against the twin's, frame by frame
+    twins: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.scenes:
@@ -362,6 +364,10 @@ class SuiteConfig:
         missing = set(self.at_rest) - set(self.scenes)
         if missing:
             raise ConfigError(f"rollout.suite.at_rest names scenes not in rollout.suite.scenes: {sorted(missing)}")
+        missing = {*self.twins, *self.twins.values()} - set(self.scenes)
+        if missing:
+            raise ConfigError(f"rollout.suite.twins names scenes not in rollout.suite.scenes: {sorted(missing)}; "
+                              f"add them or set rollout.suite.twins={{}}")
         if self.max_frames is not None:
             _positive("rollout.suite.max_frames", self.max_frames)
         _positive("rollout.suite.density_every", self.density_every)
@@ -381,6 +387,7 @@ class RolloutConfig:
     domain_box: Optional[list[list[float]]] = None  # [[x, y, z] low, [x, y, z] high]: particles outside removed
     max_speed: Optional[float] = None  # clamp (m/s), off by default
     max_correction: Optional[float] = None  # clamp of the network's correction (m per step), off by default
+    boundary_guard: bool = False  # particles that cross a wall are put back inside (counted per frame), off by default
     suite: Optional[SuiteConfig] = None
 
     def __post_init__(self) -> None:

@@ -15,7 +15,7 @@ from pipeline.model.dlf_weights import to_dlf
 from pipeline.model.integrate import GRAVITY
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures
-from pipeline.rollout.simulate import Guards, Rollout
+from pipeline.rollout.simulate import GUARD_OFFSET, BoundaryGuard, Guards, Rollout
 from pipeline.rollout.stage import PRESETS, load_scene
 from pipeline.scenes.spec import Body, Emitter, SceneSpec, validate
 
@@ -128,6 +128,51 @@ def test_clamps_are_off_by_default_and_bound_speed_and_correction():
     assert np.abs(small[1].pos[:, 1] - free[1].pos[:, 1]).max() == pytest.approx(0.19, abs=1e-5)
 
 
+def test_the_boundary_guard_puts_particles_back_inside_without_their_into_wall_velocity():
+    spec = scene([cube()])
+    domain = spec.domain()
+    guard = BoundaryGuard(domain, *domain.boundary_particles(spec.particle_radius, spec.seed), spec.particle_radius)
+    pos = np.array([[1.05, 0.5, 0.0],     # past the x = 1 wall, moving out
+                    [1.02, 0.5, 0.3],     # past it, moving back in
+                    [0.3, -0.04, 0.2],    # under the floor
+                    [1.03, -0.02, -0.5],  # past the wall and under the floor: a corner
+                    [0.0, 0.5, 0.0]], np.float32)  # inside: untouched
+    vel = np.array([[2.0, -1.0, 0.5], [-3.0, 0.0, 0.0], [0.1, -5.0, 0.0], [1.0, -2.0, 0.5], [1.0, 2.0, 3.0]],
+                   np.float32)
+    before = pos.copy(), vel.copy()
+    p, v, moved = guard(pos, vel)
+    assert moved.tolist() == [True, True, True, True, False]
+    assert domain.inside(p).all() and np.array_equal(pos, before[0]) and np.array_equal(vel, before[1])
+    inset = GUARD_OFFSET * spec.particle_radius
+    assert p[0] == pytest.approx([1 - inset, 0.5, 0.0], abs=1e-5) and v[0] == pytest.approx([0.0, -1.0, 0.5])
+    assert p[1, 0] == pytest.approx(1 - inset, abs=1e-5) and v[1] == pytest.approx([-3.0, 0.0, 0.0])  # inwards: kept
+    assert p[2] == pytest.approx([0.3, inset, 0.2], abs=1e-5) and v[2] == pytest.approx([0.1, 0.0, 0.0])
+    assert p[3] == pytest.approx([1 - inset, inset, -0.5], abs=1e-5) and v[3] == pytest.approx([0.0, 0.0, 0.5])
+    assert np.array_equal(p[4], pos[4]) and np.array_equal(v[4], vel[4])
+
+
+def test_the_boundary_guard_is_off_by_default_and_keeps_a_falling_cube_in_the_box():
+    falling = scene([cube(y=0.3, v=(0.0, -10.0, 0.0))], duration=0.2)
+    off = list(Rollout(zero_net(), falling, "cpu", Guards(boundary_guard=False)).frames())
+    default = list(Rollout(zero_net(), falling, "cpu").frames())
+    assert all(np.array_equal(a.pos, b.pos) and np.array_equal(a.ids, b.ids) for a, b in zip(off, default))
+    assert sum(f.guarded for f in off) == 0 and sum(len(f.removed) for f in off) == len(off[0].ids)
+    on = Rollout(zero_net(), falling, "cpu", Guards(boundary_guard=True))
+    measures = Measures(on.domain, falling.particle_radius)
+    frames = [f for f in on.frames()]
+    for f in frames:
+        measures.add(f)
+    assert sum(len(f.removed) for f in frames) == 0 and len(frames[-1].ids) == len(frames[0].ids)
+    assert all(on.domain.inside(f.pos).all() for f in frames) and measures.rows[-1]["left_total"] == 0.0
+    assert frames[2].guarded > 0 and [r["guarded"] for r in measures.rows] == [f.guarded for f in frames]
+    assert frames[-1].vel[:, 1].min() > -1.0  # the guarded ones lost their downward speed (the rest still fall)
+    # inside the box, away from the walls, the guard touches nothing
+    calm = scene([cube(y=1.0)], duration=0.1)
+    guarded = list(Rollout(zero_net(), calm, "cpu", Guards(boundary_guard=True)).frames())
+    for a, b in zip(guarded, Rollout(zero_net(), calm, "cpu").frames()):
+        assert np.array_equal(a.pos, b.pos) and np.array_equal(a.vel, b.vel) and a.guarded == 0
+
+
 def test_exports_read_back_to_the_same_positions(tmp_path):
     import meshio
     from plyfile import PlyData
@@ -221,6 +266,7 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
         tmp_path / "jet.json")
     r = run_lfcc("rollout", "+suite=smoke", f"rollout.checkpoint=dlf:{tmp_path / 'lift.pt'}",
                  f"rollout.suite.scenes=[{tmp_path / 'drop.json'},{tmp_path / 'jet.json'}]", "rollout.suite.at_rest=[]",
+                 "rollout.suite.twins={}",
                  "rollout.suite.max_frames=15", root=tmp_path / "out")
     assert r.returncode == 1, r.stderr[-3000:]
     assert "cases failed" in r.stderr and "drop (learned)" in r.stderr
@@ -237,6 +283,23 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
     pictures = [p.name for p in (tmp_path / "out" / "rollouts" / "published-reference-weights" / "smoke" / "png")
                 .glob("*.png")]
     assert "drop-learned.png" in pictures and "drop-groundtruth.png" not in pictures
+
+
+def test_a_moved_scene_is_compared_with_its_twin_frame_by_frame():
+    from pipeline.rollout.stability import twin_difference
+
+    rng = np.random.default_rng(0)
+    twin = [rng.random((5, 3)) for _ in range(3)]
+    offset = [1000.0, 0.0, 1000.0]
+    ids = np.arange(5)
+    moved = [(x + offset).astype(np.float32) for x in twin]
+    moved[2][3, 1] += 0.004  # one particle 4 mm off at frame 2; particle 0 gone from the twin there
+    d = twin_difference(offset, lambda k: (ids, moved[k], moved[k]),
+                        lambda k: (ids[1:] if k == 2 else ids, twin[k][1:] if k == 2 else twin[k], twin[k]), 2)
+    ulp = 1000 * float(np.spacing(np.float32(1000.0)))  # mm: float32 rounding 1000 m out
+    assert d["frame0_max_mm"] <= ulp and d["max_mm"]["frame"] == 2 and d["particles"] == 4
+    assert d["max_mm"]["value"] == pytest.approx(4.0, abs=2 * ulp)
+    assert [r["particles"] for r in d["per_frame"]] == [5, 5, 4]
 
 
 def test_lfcc_rollout_names_a_missing_scene_and_the_presets(tmp_path):

@@ -11,4 +11,5 @@ gif_fps: 25.0
 domain_box: null      # [[x, y, z], [x, y, z]]: particles outside are removed (and counted)
 max_speed: null       # clamps, off by default
 max_correction: null
+boundary_guard: false # true: particles that cross a wall (or enter an obstacle) are put back inside, counted
 suite: null           # +suite=stability

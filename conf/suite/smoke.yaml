@@ -7,6 +7,6 @@ defaults:
 rollout:
   suite:
     name: smoke
-    scenes: [floor_impact_10, rest_in_box, particle_pair, emitter_obstacle, drop_box_offset_1000]
+    scenes: [floor_impact_10, rest_in_box, particle_pair, emitter_obstacle, drop_box, drop_box_offset_1000]
     at_rest: [rest_in_box]
     max_frames: 40

@@ -2,9 +2,10 @@
 
 Every frame: one `integrate.step` of the fluid particles present (dt = 1 / fps), a check
 that every position and velocity is finite (else NonFiniteState names the frame and the
-particles), the optional clamps, removal of the particles that left the domain (the
-reference's rule: below the container by more than 5 % of its height; or outside
-`domain_box`), then the particles the emitters add. Particles keep their id (initial
+particles), the optional clamps, the optional boundary guard (particles that crossed the
+container's surface or entered an obstacle are put back inside), removal of the particles
+that left the domain (the reference's rule: below the container by more than 5 % of its
+height; or outside `domain_box`), then the particles the emitters add. Particles keep their id (initial
 order, then order of emission) through removals.
 """
 from __future__ import annotations
@@ -22,6 +23,8 @@ from pipeline.rollout.emitters import Nozzles
 from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
 
 SHOWN_IDS = 10  # particle ids named in a message
+GUARD_OFFSET = 0.5  # particle radii inside the surface a guarded particle is put (on it, it counts as outside)
+GUARD_PASSES = 3  # projections per frame: a particle past a corner needs one per wall it crossed
 
 
 @dataclass
@@ -30,6 +33,7 @@ class Guards:
 
     max_speed: float | None = None  # m/s
     max_correction: float | None = None  # m per step, the network's Δx
+    boundary_guard: bool = False  # put particles that crossed a wall back inside, their into-wall velocity removed
 
 
 @dataclass
@@ -42,6 +46,7 @@ class Frame:
     emitted: int  # particles added at this frame
     removed: np.ndarray  # ids removed at this frame
     step_s: float  # wall time of the learned step that made this frame (0 for frame 0)
+    guarded: int = 0  # particles the boundary guard put back inside at this frame
 
 
 def name_ids(ids) -> str:
@@ -70,6 +75,43 @@ class _ClampedCorrection(torch.nn.Module):
         return _clamp_norm(self.net(*args, **kwargs), self.limit)
 
 
+class BoundaryGuard:
+    """Particles outside the domain put back inside: onto the plane of the nearest surface sample they are
+    behind (the network's boundary particles, normals into the fluid), GUARD_OFFSET radii in, the velocity
+    component along that normal removed where it points into the wall."""
+
+    CHUNK = 256  # particles per distance matrix (against ~20,000 surface samples)
+
+    def __init__(self, domain, points: np.ndarray, normals: np.ndarray, radius: float):
+        self.domain, self.offset = domain, GUARD_OFFSET * radius
+        self.points, self.normals = torch.from_numpy(points).double(), torch.from_numpy(normals).double()
+        self.plane = (self.points * self.normals).sum(1)  # n . s of each sample's tangent plane
+
+    def _project(self, p: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        depth = p @ self.normals.T - self.plane  # [k, samples]: signed distance to each plane, < 0 behind it
+        dist = torch.cdist(p, self.points).masked_fill(depth >= self.offset, float("inf"))
+        nearest = dist.argmin(1)
+        n = self.normals[nearest]
+        d = depth.gather(1, nearest[:, None])
+        return p + (self.offset - d).clamp_min(0) * n, v - (v * n).sum(1, keepdim=True).clamp_max(0) * n
+
+    def __call__(self, pos: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions, velocities, which particles were moved); the inputs are not changed."""
+        out = ~self.domain.inside(pos)
+        moved = out.copy()
+        if not out.any():
+            return pos, vel, moved
+        pos, vel = pos.copy(), vel.copy()
+        for _ in range(GUARD_PASSES):
+            for which in np.array_split(np.flatnonzero(out), -(-int(out.sum()) // self.CHUNK)):
+                p, v = self._project(torch.from_numpy(pos[which]).double(), torch.from_numpy(vel[which]).double())
+                pos[which], vel[which] = p.numpy(), v.numpy()
+            out[out] = ~self.domain.inside(pos[out])
+            if not out.any():
+                break
+        return pos, vel, moved
+
+
 class Rollout:
     def __init__(self, net, spec: SceneSpec, device, guards: Guards = Guards(), domain_box=None):
         self.spec, self.device, self.guards = spec, torch.device(device), guards
@@ -84,6 +126,8 @@ class Rollout:
         self.floor = self.domain.removal_floor()
         self.domain_box = None if domain_box is None else np.asarray(domain_box, dtype=np.float64)
         self.nozzles = Nozzles(spec.emitters, spec.particle_radius, spec.offset)
+        self.guard = BoundaryGuard(self.domain, points, normals, spec.particle_radius) if guards.boundary_guard \
+            else None
 
     def _leaving(self, pos: np.ndarray) -> np.ndarray:
         gone = pos[:, 1] < self.floor
@@ -122,12 +166,15 @@ class Rollout:
             if self.guards.max_speed is not None:
                 vel = _clamp_norm(vel, self.guards.max_speed)
             p, v = pos.cpu().numpy(), vel.cpu().numpy()
+            guarded = np.zeros(len(p), bool)
+            if self.guard is not None and len(p):
+                p, v, guarded = self.guard(p, v)
             gone = self._leaving(p)
             removed = ids[gone]
             new_pos, new_vel = self.nozzles.due(k * self.dt)
             p, v = np.concatenate([p[~gone], new_pos]), np.concatenate([v[~gone], new_vel])
             ids = np.concatenate([ids[~gone], np.arange(next_id, next_id + len(new_pos))])
             next_id += len(new_pos)
-            if gone.any() or len(new_pos):
+            if gone.any() or len(new_pos) or guarded.any():
                 pos, vel = torch.from_numpy(p).to(self.device), torch.from_numpy(v).to(self.device)
-            yield Frame(k, k * self.dt, p, v, ids, len(new_pos), removed, step_s)
+            yield Frame(k, k * self.dt, p, v, ids, len(new_pos), removed, step_s, int(guarded.sum()))

@@ -26,15 +26,17 @@ from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.worker import unsupported
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.report.sweep import simulate
-from pipeline.rollout.measure import Measures, speed_bound, summarize
+from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
 from pipeline.rollout.render import Renderer, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
-from pipeline.rollout.stage import load_scene, roll
+from pipeline.rollout.stage import guard_settings, load_scene, roll
 from pipeline.scenes.spec import SceneSpec
 
 HEADERS = ["scene", "simulator", "result", "frames", "particles", "first non-finite", "left (total %)",
            "out (max %, frame)", "max speed m/s (frame)", "energy growth %", "compression mean / max %",
-           "drift mm", "ms/frame", "why"]
+           "drift mm", "guarded (total, max/frame)", "ms/frame", "why"]
+TWIN_HEADERS = ["scene", "twin", "simulator", "particles compared", "frame 0 max mm", "max mm (frame)",
+                "mean mm at the last frame"]
 
 
 def _ids_up_to(rows: list[dict], frame: int) -> list[int]:
@@ -141,17 +143,40 @@ def _row(name: str, simulator: str, c: dict) -> list:
     comp = (f"{100 * c['compression_mean']['value']:.1f} / {100 * c['compression_max']['value']:.0f}"
             if c["compression_mean"] else "–")
     why = "; ".join(f["message"] for f in c["failures"])
+    guarded = f"{c['guarded']['total']}, {c['guarded']['max']}" if c.get("boundary_guard") else "off"
     return [name, simulator, c["status"], c["frames"], f"{c['particles_start']}-{c['particles_max']}", nonfinite,
             f"{100 * c['left_total']:.2f}", peak(c["leaving_frame"]), peak(c["max_speed"], 1.0),
             f"{100 * c['energy_growth']['value']:.1f}" if not c.get("emitters") else "n/a (emitter)", comp,
-            f"{c['drift_mm']['value']:.1f}", c["ms_per_frame"], why]
+            f"{c['drift_mm']['value']:.1f}", guarded, c["ms_per_frame"], why]
 
 
-def table(cases: list[dict], thresholds: dict, title: str) -> str:
+def twin_difference(offset, frame_of, twin_frame_of, frames: int) -> dict:
+    """A moved scene's positions less its offset against its twin's, frame by frame (the particles both still
+    have, by id): max and mean over particles (mm), in float64 from the stored float32."""
+    per_frame = []
+    for k in range(frames + 1):
+        (ids, pos, _), (twin_ids, twin_pos, _) = frame_of(k), twin_frame_of(k)
+        common, i, j = np.intersect1d(ids, twin_ids, return_indices=True)
+        d = np.linalg.norm(pos[i].astype(np.float64) - np.asarray(offset) - twin_pos[j].astype(np.float64), axis=1)
+        per_frame.append({"frame": k, "particles": len(common), "max_mm": float(MM * d.max()) if len(d) else 0.0,
+                          "mean_mm": float(MM * d.mean()) if len(d) else 0.0})
+    worst = max(per_frame, key=lambda r: r["max_mm"])
+    return {"offset": list(offset), "frame0_max_mm": per_frame[0]["max_mm"],
+            "max_mm": {"value": worst["max_mm"], "frame": worst["frame"]}, "end_mean_mm": per_frame[-1]["mean_mm"],
+            "particles": per_frame[-1]["particles"], "per_frame": per_frame}
+
+
+def table(cases: list[dict], thresholds: dict, title: str, twins: list[dict] = ()) -> str:
     rows = [_row(c["scene"], c["simulator"], c) for c in cases]
     legend = "\n".join(f"- `{k}` = {t['value']}: {t['reason']}" for k, t in thresholds.items())
-    return (f"## Stability suite: {title}\n{tables.markdown(HEADERS, rows)}\n\nThresholds (a non-finite value always "
+    text = (f"## Stability suite: {title}\n{tables.markdown(HEADERS, rows)}\n\nThresholds (a non-finite value always "
             f"fails):\n{legend}\n")
+    if twins:
+        rows = [[t["scene"], t["twin"], t["simulator"], t["particles"], f"{t['frame0_max_mm']:.3f}",
+                 f"{t['max_mm']['value']:.3f} ({t['max_mm']['frame']})", f"{t['end_mean_mm']:.3f}"] for t in twins]
+        text += (f"\nFar from the origin (float32): each moved scene's positions less its offset against its twin's, "
+                 f"per frame\n{tables.markdown(TWIN_HEADERS, rows)}\n")
+    return text
 
 
 def _picture(spec: SceneSpec, title: str, c: dict, frame_of, out: Path) -> Path | None:
@@ -168,8 +193,9 @@ def _picture(spec: SceneSpec, title: str, c: dict, frame_of, out: Path) -> Path 
 
 
 def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulator: str, thresholds: dict,
-             out: Path) -> tuple[dict, Path | None]:
-    """One scene on one simulator: its figures, pass / fail / n/a with the failures, and the failing picture."""
+             out: Path) -> tuple[dict, Path | None, callable]:
+    """One scene on one simulator: its figures, pass / fail / n/a with the failures, the failing picture, and its
+    frames (frame index -> ids, positions, velocities; None where it did not run)."""
     scfg = cfg.rollout.suite
     if simulator == "learned":
         c, rows, frame_of = learned_side(net, spec, device, cfg.rollout, scfg.density_every)
@@ -177,7 +203,7 @@ def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulat
         c, rows, frame_of = groundtruth_side(cfg, name, spec, scfg.density_every)
     bound = speed_bound(spec)
     c = {"scene": name, "file": ref, "simulator": simulator, "emitters": bool(spec.emitters), "speed_bound": bound,
-         **c}
+         "boundary_guard": simulator == "learned" and cfg.rollout.boundary_guard, **c}
     if rows:
         at_rest = ref in scfg.at_rest or name in scfg.at_rest
         c["failures"] = check(c, rows, thresholds, at_rest, bound, bool(spec.emitters))
@@ -186,34 +212,45 @@ def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulat
         c["failures"] = [] if c["status"] == "n/a" else [{"check": "solver", "message": c["reason"], "frame": 0,
                                                           "particles": []}]
     who = tm.title if simulator == "learned" else "DFSPH ground truth"
-    return c, _picture(spec, f"{who}: {name}", c, frame_of, out)
+    return c, _picture(spec, f"{who}: {name}", c, frame_of, out), frame_of if rows else None
 
 
 def run_suite(cfg, tm, source: str, device) -> Path:
     rcfg, scfg = cfg.rollout, cfg.rollout.suite
     thresholds = {k: {"value": float(t.value), "reason": t.reason} for k, t in scfg.thresholds.items()}
-    out = Paths.from_config(cfg.paths).rollouts / tm.label / scfg.name
+    label = scfg.name + ("-boundary_guard" if rcfg.boundary_guard else "")  # guard on and off kept side by side
+    out = Paths.from_config(cfg.paths).rollouts / tm.label / label
     net = tm.net.to(device)
     cases, pictures, side_s = [], [], {s: 0.0 for s in scfg.simulators}
+    kept, specs, twins = {}, {}, []  # the frames of the twin scenes, by (scene reference, simulator)
     tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
             "lfcc.suite": scfg.name, "lfcc.device": str(device)}
-    with tracking.stage_run(cfg, "stability", run_name=f"{scfg.name}-{tm.label}", parent_run_id=tm.run_id,
+    with tracking.stage_run(cfg, "stability", run_name=f"{label}-{tm.label}", parent_run_id=tm.run_id,
                             tags=tags) as tr:
-        for ref, name in tqdm(case_names(scfg.scenes).items(), desc=scfg.name, unit="scene"):
-            spec = _capped(load_scene(ref), scfg.max_frames)
+        names = case_names(scfg.scenes)
+        for ref, name in tqdm(names.items(), desc=label, unit="scene"):
+            spec = specs[ref] = _capped(load_scene(ref), scfg.max_frames)
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
-                c, picture = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)
+                c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)
                 side_s[simulator] += time.perf_counter() - t0
+                if ref in {*scfg.twins, *scfg.twins.values()} and frame_of is not None:
+                    kept[ref, simulator] = frame_of, c["frames"]
                 cases.append(c)
                 pictures += [picture] if picture else []
                 tr.log_metrics({f"{name}.{simulator}.pass": float(c["status"] == "pass")})
-        text = table(cases, thresholds, f"{tm.title} and the DFSPH ground truth")
+        for (ref, simulator), (frame_of, frames) in kept.items():
+            twin = scfg.twins.get(ref)
+            if twin is not None and (twin, simulator) in kept:
+                twin_frame_of, twin_frames = kept[twin, simulator]
+                twins.append({"scene": names[ref], "twin": names[twin], "simulator": simulator,
+                              **twin_difference(specs[ref].offset, frame_of, twin_frame_of, min(frames, twin_frames))})
+        text = table(cases, thresholds, f"{tm.title} and the DFSPH ground truth", twins)
         timing = {s: round(v, 1) for s, v in side_s.items()}
         result = {"suite": scfg.name, "model": tm.label, "title": tm.title, "checkpoint": source,
                   "machine": machine(), "device": str(device), "max_frames": scfg.max_frames,
-                  "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction},
-                  "thresholds": thresholds, "side_wall_s": timing, "cases": cases}
+                  "guards": guard_settings(rcfg), "thresholds": thresholds, "side_wall_s": timing, "cases": cases,
+                  "twins": twins}
         atomic_write_text(out / "stability.md", text)
         atomic_write_text(out / "stability.json", json.dumps(result, indent=1, allow_nan=True))
         for f in [out / "stability.md", out / "stability.json", *pictures]:

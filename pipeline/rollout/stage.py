@@ -62,10 +62,14 @@ class Result:
     wall_s: float = 0.0
 
 
+def guard_settings(rcfg) -> dict:
+    return {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction, "boundary_guard": rcfg.boundary_guard}
+
+
 def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
          keep: bool = False, density_every: int = 1) -> Result:
     """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised."""
-    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction), rcfg.domain_box)
+    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction, rcfg.boundary_guard), rcfg.domain_box)
     measures = Measures(sim.domain, spec.particle_radius, density_every)
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
     renderer = (Renderer(sim.domain.meshes(), view_bounds(spec), speed_bound(spec), title)
@@ -104,6 +108,7 @@ def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
             ["max speed (m/s)", peak(s["max_speed"])], ["energy growth", peak(s["energy_growth"], " %", 100)],
             ["compression mean (max)", peak(s["compression_mean"], " %", 100)],
             ["drift (mm, mean over particles)", peak(s["drift_mm"])],
+            ["guarded by the boundary guard (total, max per frame)", f"{s['guarded']['total']}, {s['guarded']['max']}"],
             ["learned step (ms/frame)", tables.fmt(s["ms_per_frame"])]]
     return f"{title} on {spec.scene_id}\n" + tables.markdown(["measure", "value"], rows)
 
@@ -119,7 +124,7 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
         result = roll(tm.net.to(device), spec, device, rcfg, steps, out, f"{tm.title} on {spec.scene_id}")
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "scene": spec.scene_id, "steps": steps, "wall_s": result.wall_s,
-                "guards": {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction}}
+                "guards": guard_settings(rcfg)}
         spec.save(out / "scene.json")
         atomic_write_text(out / "frames.csv", tables.to_csv(csv_rows(result.rows)))
         atomic_write_text(out / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))
