@@ -299,7 +299,7 @@ def test_a_moved_scene_is_compared_with_its_twin_frame_by_frame():
     ulp = 1000 * float(np.spacing(np.float32(1000.0)))  # mm: float32 rounding 1000 m out
     assert d["frame0_max_mm"] <= ulp and d["max_mm"]["frame"] == 2 and d["particles"] == 4
     assert d["max_mm"]["value"] == pytest.approx(4.0, abs=2 * ulp)
-    assert [r["particles"] for r in d["per_frame"]] == [5, 5, 4]
+    assert [r["particles"] for r in d["per_frame"]] == [5, 5, 4] and d["first_over_mm"] == 2
 
 
 def test_lfcc_rollout_names_a_missing_scene_and_the_presets(tmp_path):

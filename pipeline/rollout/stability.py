@@ -35,8 +35,9 @@ from pipeline.scenes.spec import SceneSpec
 HEADERS = ["scene", "simulator", "result", "frames", "particles", "first non-finite", "left (total %)",
            "out (max %, frame)", "max speed m/s (frame)", "energy growth %", "compression mean / max %",
            "drift mm", "guarded (total, max/frame)", "ms/frame", "why"]
-TWIN_HEADERS = ["scene", "twin", "simulator", "particles compared", "frame 0 max mm", "max mm (frame)",
-                "mean mm at the last frame"]
+TWIN_HEADERS = ["scene", "twin", "simulator", "particles compared", "frame 0 max mm", "first frame over 1 mm",
+                "max mm (frame)", "mean mm at the last frame"]
+TWIN_MM = 1.0  # a difference a user would see: 4 % of a particle radius
 
 
 def _ids_up_to(rows: list[dict], frame: int) -> list[int]:
@@ -163,6 +164,7 @@ def twin_difference(offset, frame_of, twin_frame_of, frames: int) -> dict:
     worst = max(per_frame, key=lambda r: r["max_mm"])
     return {"offset": list(offset), "frame0_max_mm": per_frame[0]["max_mm"],
             "max_mm": {"value": worst["max_mm"], "frame": worst["frame"]}, "end_mean_mm": per_frame[-1]["mean_mm"],
+            "first_over_mm": next((r["frame"] for r in per_frame if r["max_mm"] > TWIN_MM), None),
             "particles": per_frame[-1]["particles"], "per_frame": per_frame}
 
 
@@ -173,6 +175,7 @@ def table(cases: list[dict], thresholds: dict, title: str, twins: list[dict] = (
             f"fails):\n{legend}\n")
     if twins:
         rows = [[t["scene"], t["twin"], t["simulator"], t["particles"], f"{t['frame0_max_mm']:.3f}",
+                 "none" if t["first_over_mm"] is None else t["first_over_mm"],
                  f"{t['max_mm']['value']:.3f} ({t['max_mm']['frame']})", f"{t['end_mean_mm']:.3f}"] for t in twins]
         text += (f"\nFar from the origin (float32): each moved scene's positions less its offset against its twin's, "
                  f"per frame\n{tables.markdown(TWIN_HEADERS, rows)}\n")
