@@ -351,8 +351,8 @@ class SuiteConfig:
     max_frames: Optional[int] = None  # cap every scene's frames (a quick run); None: each spec's duration
     density_every: int = 5
     thresholds: dict[str, Threshold] = field(default_factory=dict)
-    # {moved scene: its twin}: the moved scene's positions less its offset against the twin's, frame by frame
-    twins: dict[str, str] = field(default_factory=dict)
+    # [moved scene, its twin] pairs: the moved scene's positions less its offset against the twin's, frame by frame
+    twins: list[list[str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not self.scenes:
@@ -364,10 +364,12 @@ class SuiteConfig:
         missing = set(self.at_rest) - set(self.scenes)
         if missing:
             raise ConfigError(f"rollout.suite.at_rest names scenes not in rollout.suite.scenes: {sorted(missing)}")
-        missing = {*self.twins, *self.twins.values()} - set(self.scenes)
+        if any(len(pair) != 2 for pair in self.twins):
+            raise ConfigError(f"rollout.suite.twins={self.twins} must list [moved scene, its twin] pairs")
+        missing = {s for pair in self.twins for s in pair} - set(self.scenes)
         if missing:
             raise ConfigError(f"rollout.suite.twins names scenes not in rollout.suite.scenes: {sorted(missing)}; "
-                              f"add them or set rollout.suite.twins={{}}")
+                              f"add them or set rollout.suite.twins=[]")
         if self.max_frames is not None:
             _positive("rollout.suite.max_frames", self.max_frames)
         _positive("rollout.suite.density_every", self.density_every)

@@ -266,7 +266,7 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
         tmp_path / "jet.json")
     r = run_lfcc("rollout", "+suite=smoke", f"rollout.checkpoint=dlf:{tmp_path / 'lift.pt'}",
                  f"rollout.suite.scenes=[{tmp_path / 'drop.json'},{tmp_path / 'jet.json'}]", "rollout.suite.at_rest=[]",
-                 "rollout.suite.twins={}",
+                 "rollout.suite.twins=[]",
                  "rollout.suite.max_frames=15", root=tmp_path / "out")
     assert r.returncode == 1, r.stderr[-3000:]
     assert "cases failed" in r.stderr and "drop (learned)" in r.stderr
@@ -308,6 +308,9 @@ def test_lfcc_rollout_names_a_missing_scene_and_the_presets(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "rollouts").exists()
     r = run_lfcc("rollout", "rollout.scene=rest_in_box", root=tmp_path)  # no model trained under this config
     assert r.returncode == 2 and "no checkpoint at" in r.stderr
+    r = run_lfcc("rollout", "+suite=smoke", "rollout.suite.scenes=[drop_box]", "rollout.suite.at_rest=[]", root=tmp_path)
+    assert r.returncode == 2 and "rollout.suite.twins names scenes not in rollout.suite.scenes" in r.stderr
+    assert "rollout.suite.twins=[]" in r.stderr
 
 
 @pytest.mark.slow

@@ -10,8 +10,8 @@ rollout:
              particle_pair, dense_wall, dense_corner, ramp_step_high, slanted_diagonal_high, emitter_fill,
              default_1000, on_boundary, drop_box, drop_box_offset_1000, obj_container, emitter_obstacle]
     at_rest: [rest_in_box]
-    # moved scene: its twin at the origin; measured (float32 far from the origin), not judged
-    twins: {drop_box_offset_1000: drop_box}
+    # [moved scene, its twin at the origin] pairs: measured (float32 far from the origin), not judged
+    twins: [[drop_box_offset_1000, drop_box]]
     simulators: [learned, groundtruth]
     max_frames: null
     density_every: 5

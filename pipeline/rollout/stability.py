@@ -226,6 +226,7 @@ def run_suite(cfg, tm, source: str, device) -> Path:
     net = tm.net.to(device)
     cases, pictures, side_s = [], [], {s: 0.0 for s in scfg.simulators}
     kept, specs, twins = {}, {}, []  # the frames of the twin scenes, by (scene reference, simulator)
+    twin_of = dict(map(tuple, scfg.twins))
     tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
             "lfcc.suite": scfg.name, "lfcc.device": str(device)}
     with tracking.stage_run(cfg, "stability", run_name=f"{label}-{tm.label}", parent_run_id=tm.run_id,
@@ -237,13 +238,13 @@ def run_suite(cfg, tm, source: str, device) -> Path:
                 t0 = time.perf_counter()
                 c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)
                 side_s[simulator] += time.perf_counter() - t0
-                if ref in {*scfg.twins, *scfg.twins.values()} and frame_of is not None:
+                if ref in {*twin_of, *twin_of.values()} and frame_of is not None:
                     kept[ref, simulator] = frame_of, c["frames"]
                 cases.append(c)
                 pictures += [picture] if picture else []
                 tr.log_metrics({f"{name}.{simulator}.pass": float(c["status"] == "pass")})
         for (ref, simulator), (frame_of, frames) in kept.items():
-            twin = scfg.twins.get(ref)
+            twin = twin_of.get(ref)
             if twin is not None and (twin, simulator) in kept:
                 twin_frame_of, twin_frames = kept[twin, simulator]
                 twins.append({"scene": names[ref], "twin": names[twin], "simulator": simulator,
