@@ -308,7 +308,8 @@ def test_lfcc_rollout_names_a_missing_scene_and_the_presets(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "rollouts").exists()
     r = run_lfcc("rollout", "rollout.scene=rest_in_box", root=tmp_path)  # no model trained under this config
     assert r.returncode == 2 and "no checkpoint at" in r.stderr
-    r = run_lfcc("rollout", "+suite=smoke", "rollout.suite.scenes=[drop_box]", "rollout.suite.at_rest=[]", root=tmp_path)
+    r = run_lfcc("rollout", "+suite=smoke", "rollout.suite.scenes=[drop_box]", "rollout.suite.at_rest=[]",
+                 root=tmp_path)
     assert r.returncode == 2 and "rollout.suite.twins names scenes not in rollout.suite.scenes" in r.stderr
     assert "rollout.suite.twins=[]" in r.stderr
 

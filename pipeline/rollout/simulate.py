@@ -5,8 +5,8 @@ that every position and velocity is finite (else NonFiniteState names the frame 
 particles), the optional clamps, the optional boundary guard (particles that crossed the
 container's surface or entered an obstacle are put back inside), removal of the particles
 that left the domain (the reference's rule: below the container by more than 5 % of its
-height; or outside `domain_box`), then the particles the emitters add. Particles keep their id (initial
-order, then order of emission) through removals.
+height; or outside `domain_box`), then the particles the emitters add. Particles keep
+their id (initial order, then order of emission) through removals.
 """
 from __future__ import annotations
 
@@ -91,7 +91,7 @@ class BoundaryGuard:
         depth = p @ self.normals.T - self.plane  # [k, samples]: signed distance to each plane, < 0 behind it
         dist = torch.cdist(p, self.points).masked_fill(depth >= self.offset, float("inf"))
         nearest = dist.argmin(1)
-        n = self.normals[nearest]
+        n = self.normals[nearest] * torch.isfinite(dist.min(1).values)[:, None]  # behind no plane: left as it is
         d = depth.gather(1, nearest[:, None])
         return p + (self.offset - d).clamp_min(0) * n, v - (v * n).sum(1, keepdim=True).clamp_max(0) * n
 
