@@ -151,6 +151,17 @@ def test_the_boundary_guard_puts_particles_back_inside_without_their_into_wall_v
     assert np.array_equal(p[4], pos[4]) and np.array_equal(v[4], vel[4])
 
 
+def test_the_boundary_guard_brings_back_particles_far_past_slanted_corners():
+    spec = scene([cube()], container="slanted_x")  # its floor meets the x = -1 wall at an acute angle
+    domain = spec.domain()
+    guard = BoundaryGuard(domain, *domain.boundary_particles(spec.particle_radius, spec.seed), spec.particle_radius)
+    low, high = domain.bounds()
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(low - 2.0, high + 2.0, (600, 3)).astype(np.float32)
+    p, _, moved = guard(pos, rng.normal(size=(600, 3)).astype(np.float32))
+    assert moved.sum() > 300 and domain.inside(p).all()
+
+
 def test_the_boundary_guard_is_off_by_default_and_keeps_a_falling_cube_in_the_box():
     falling = scene([cube(y=0.3, v=(0.0, -10.0, 0.0))], duration=0.2)
     off = list(Rollout(zero_net(), falling, "cpu", Guards(boundary_guard=False)).frames())

@@ -24,7 +24,7 @@ from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
 
 SHOWN_IDS = 10  # particle ids named in a message
 GUARD_OFFSET = 0.5  # particle radii inside the surface a guarded particle is put (on it, it counts as outside)
-GUARD_PASSES = 3  # projections per frame: a particle past a corner needs one per wall it crossed
+GUARD_PASSES = 8  # projections per frame: one per wall crossed, more in the acute corners of slanted floors
 
 
 @dataclass
@@ -89,7 +89,7 @@ class BoundaryGuard:
 
     def _project(self, p: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         depth = p @ self.normals.T - self.plane  # [k, samples]: signed distance to each plane, < 0 behind it
-        dist = torch.cdist(p, self.points).masked_fill(depth >= self.offset, float("inf"))
+        dist = torch.cdist(p, self.points).masked_fill(depth >= 0, float("inf"))  # only planes it is past
         nearest = dist.argmin(1)
         n = self.normals[nearest] * torch.isfinite(dist.min(1).values)[:, None]  # behind no plane: left as it is
         d = depth.gather(1, nearest[:, None])
