@@ -56,6 +56,10 @@ EXPERIMENTS = {
     "viscosity": (["dataset=viscosity"], {"model.use_viscosity": True, "tracking.run_name": "viscosity"}),
     "paper": (["dataset=paper"], {"train.device": "cuda", "tracking.run_name": "paper"}),
     "demo": (["dataset=demo", "train=demo"], {"tracking.run_name": "demo"}),
+    "viscosity_small": (["dataset=viscosity_small"], {"model.use_viscosity": True, "train.iterations": 5000,
+                                                      "train.batch_size": 2, "train.checkpoint_every": 500,
+                                                      "train.validate_every": 500, "train.shuffle_buffer": 256,
+                                                      "tracking.run_name": "viscosity_small"}),
 }
 
 
@@ -64,7 +68,7 @@ def changed(cfg, base) -> dict:
     return {k: v for k, v in new.items() if old.get(k, object()) != v}
 
 
-def test_the_experiments_are_the_eight_listed():
+def test_the_experiments_are_the_nine_listed():
     assert sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
 
 
@@ -82,6 +86,7 @@ def test_the_model_presets_differ_only_in_the_name():
 
 
 SCHEMA_OF = {"bench": config.BenchConfig, "dataset": config.DatasetConfig, "eval": config.EvalConfig,
+             "estimate": config.EstimateConfig,
              "paths": config.PathsConfig, "rollout": config.RolloutConfig, "scene": config.SceneConfig,
              "solver": config.SolverConfig, "tracking": config.TrackingConfig, "train": config.TrainConfig,
              "model": config.ModelConfig}
