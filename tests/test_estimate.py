@@ -211,3 +211,11 @@ def test_a_rerun_reuses_finished_scene_results_with_the_same_settings(monkeypatc
     with pytest.raises(AttributeError):  # a changed setting: computed anew (here by the stub, which returns None)
         stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, {**key, "window": 3})
     assert calls
+
+
+def test_start_frames_past_the_scene_are_refused_naming_the_key():
+    from pipeline.errors import UserInputError
+
+    net = toy_net()
+    with pytest.raises(UserInputError, match=r"estimate.start_frames=\[9\].*below 3"):
+        WindowLoss(net, observed(net), [9], 3, True, "cpu")

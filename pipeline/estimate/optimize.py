@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from pipeline.errors import UserInputError
 from pipeline.evaluate.protocol import Scene
 from pipeline.model.integrate import finite, step, steps
 
@@ -38,8 +39,9 @@ class WindowLoss:
     def __init__(self, net, scene: Scene, starts: list[int], window: int, position_gradients: bool, device):
         usable = [f for f in starts if f + window < scene.num_frames]
         if not usable:
-            raise ValueError(f"scene {scene.scene_id} has {scene.num_frames} frames: no start frame of "
-                             f"{list(starts)} leaves room for a window of {window} steps")
+            raise UserInputError(f"estimate.start_frames={list(starts)}: scene {scene.scene_id} has {scene.num_frames} "
+                                 f"frames, so no window of {window} steps (estimate.window) fits; choose start "
+                                 f"frames below {scene.num_frames - window}")
         self.net, self.scene, self.window = net, scene, window
         self.starts, self.position_gradients = usable, position_gradients
         dtype = next(net.parameters()).dtype

@@ -39,11 +39,7 @@ MODE_TITLE = {"positions": "gradients through positions and features",
 
 def observed_scenes(cfg) -> tuple[Store, list[str]]:
     store, ecfg = Store(cfg.dataset.store), cfg.estimate
-    try:
-        available = store.scenes(ecfg.split)
-    except (OSError, ValueError) as err:
-        raise UserInputError(f"cannot read the store {store.path} ({err}); build it with `lfcc data` "
-                             f"(dataset={cfg.dataset.name})") from None
+    available = store.scenes(ecfg.split)  # a StoreError says what is wrong with the store and how to fix it
     if ecfg.scenes is None:
         chosen = available
     else:
@@ -59,7 +55,7 @@ def observed_scenes(cfg) -> tuple[Store, list[str]]:
 
 
 def check_model(tm) -> None:
-    if not getattr(tm.net.shape, "use_viscosity", False):
+    if not tm.net.shape.use_viscosity:
         raise UserInputError(f"model {tm.title!r} was trained without viscosity as an input feature "
                              f"(model.use_viscosity=false), so nothing can be estimated through it: train one "
                              f"with it, e.g. `lfcc train +experiment=viscosity_small`, and estimate with the "

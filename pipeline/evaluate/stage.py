@@ -33,11 +33,7 @@ class EvalInputError(UserInputError):
 
 def test_scenes(cfg) -> tuple[Store, list[str]]:
     store = Store(cfg.dataset.store)
-    try:
-        scenes = store.scenes(cfg.eval.split)
-    except (OSError, ValueError) as err:
-        raise EvalInputError(f"cannot read the store {store.path} ({err}); build it with `lfcc data` "
-                             f"(dataset={cfg.dataset.name})") from None
+    scenes = store.scenes(cfg.eval.split)  # a StoreError says what is wrong with the store and how to fix it
     if not scenes:
         raise EvalInputError(f"{store.path} has no complete scenes in split {cfg.eval.split!r}; build the store "
                              f"with `lfcc data` or choose eval.split=train|valid|test")
