@@ -88,7 +88,9 @@ def restart_rows(label: str, solver: dict, specs: list[SceneSpec], jobs: Path, r
     for spec in specs:
         reference = np.load(refs[spec.scene_id] / "positions.npy", mmap_mode="r")
         for n in starts[spec.scene_id]:
-            task = {"restart": {"source": str(refs[spec.scene_id]), "start": n, "frames": reach,
+            # no further than the reference's last frame: nothing past it can be scored
+            task = {"restart": {"source": str(refs[spec.scene_id]), "start": n,
+                                "frames": min(reach, len(reference) - 1 - n),
                                 "solver_state": solver_state}}
             job = jobs / label / spec.scene_id / f"restart{n:05d}"
             result = simulate(job, spec, solver, task)
