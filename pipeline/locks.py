@@ -3,7 +3,9 @@
 A lock is an flock on `<folder>/.lfcc.lock`, which records the holder's pid, command and start
 time for the message a second process gets. The kernel drops an flock when its process dies,
 so a killed run never leaves a stale lock. Locks are re-entrant within a process (`lfcc data`
-holds the store while its shard step takes it again).
+holds the store while its shard step takes it again). A forked child (a DataLoader worker) closes
+its copies of the lock descriptors: an flock lasts while any copy is open, so otherwise a killed
+run's workers would hold its locks until they noticed and exited.
 """
 from __future__ import annotations
 
@@ -20,6 +22,18 @@ from pipeline.errors import InUseError
 
 LOCK_NAME = ".lfcc.lock"
 _held: dict[Path, int] = {}  # lock file -> how many times this process holds it
+_fds: dict[Path, int] = {}  # lock file -> this process's descriptor holding its flock
+
+
+def _drop_inherited() -> None:
+    """After a fork, in the child: the parent's locks are the parent's (its own descriptors keep them)."""
+    for fd in _fds.values():
+        os.close(fd)
+    _fds.clear()
+    _held.clear()
+
+
+os.register_at_fork(after_in_child=_drop_inherited)
 
 
 def _holder(path: Path) -> str:
@@ -46,7 +60,7 @@ def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME
         finally:
             _held[path] -= 1
         return
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = _fds[path] = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -60,9 +74,11 @@ def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME
         try:
             yield
         finally:
-            del _held[path]
+            _held.pop(path, None)
     finally:
-        os.close(fd)  # releases the flock
+        if _fds.get(path) == fd:  # else a fork into this process has closed it already
+            del _fds[path]
+            os.close(fd)  # releases the flock
 
 
 def _command() -> str:

@@ -89,6 +89,34 @@ def test_a_second_training_run_with_one_name_is_refused(tiny_data, tmp_path):
     assert not (run_dir(tmp_path) / "last.pt").exists()
 
 
+def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):
+    """A DataLoader worker forked by `lfcc train`: were its copy of the lock open, a killed run's lock would
+    stay taken until its workers exited. The parent keeps its lock meanwhile."""
+    import multiprocessing
+
+    from pipeline import locks
+
+    fork = multiprocessing.get_context("fork")
+    started = fork.Event()
+    with locks.exclusive(tmp_path, "test"):
+        child = fork.Process(target=_sleep_after_start, args=(started,), daemon=True)
+        child.start()
+        assert started.wait(60)
+        other = subprocess.run([sys.executable, "-c", HOLD, str(tmp_path)], capture_output=True, text=True)
+        assert other.returncode != 0 and "in use by" in other.stderr
+    try:
+        with locks.exclusive(tmp_path, "test"):  # InUseError if the child still held it
+            pass
+    finally:
+        child.kill()
+        child.join()
+
+
+def _sleep_after_start(started) -> None:
+    started.set()  # the fork handlers have run by now
+    time.sleep(60)
+
+
 def test_rewriting_a_complete_scene_never_hides_it(tiny_data, tmp_path):
     root, store = tiny_data
     copy = store_copy(store, tmp_path / "copy.zarr")
