@@ -303,6 +303,9 @@ class TrainConfig:
     shuffle_buffer: int = 512
     seed: int = 0
     device: str = "cpu"
+    # processes loading batches while the main one trains (0: it loads them itself); any number gives the
+    # same windows in the same order, so a run resumes with another
+    num_workers: int = 0
     # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
     # changed (resume with the new values), never (move the old files aside and start afresh)
     resume: str = "auto"
@@ -313,6 +316,7 @@ class TrainConfig:
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
                     "checkpoint_every", "validate_every", "shuffle_buffer"):
             _positive(f"train.{key}", getattr(self, key))
+        _positive("train.num_workers", self.num_workers, strict=False)
 
 
 @dataclass
@@ -429,6 +433,12 @@ class BenchConfig:
     warmup: int = 1
     with_open3d: bool = True
     with_reference: bool = True
+    # target=train, the data loader: training iterations on dataset.store's train windows per batch size
+    # and worker count, timed after `warmup` iterations ([] skips this part)
+    loader_batches: list[int] = field(default_factory=lambda: [1, 4, 16])
+    loader_workers: list[int] = field(default_factory=lambda: [0, 2])
+    loader_iterations: int = 20
+    device: str = "cpu"  # where the loader part trains (cuda: pinned memory)
     output: str = "${paths.reports}/bench"
 
     def __post_init__(self) -> None:
@@ -436,6 +446,12 @@ class BenchConfig:
         _positive("bench.repeats", self.repeats)
         if not self.sizes or min(self.sizes) < 1:
             raise ConfigError("bench.sizes must list positive particle counts")
+        if self.loader_batches and min(self.loader_batches) < 1:
+            raise ConfigError(f"bench.loader_batches={list(self.loader_batches)} must list batch sizes >= 1 "
+                              f"(or be [] to skip the data loader part)")
+        if not self.loader_workers or min(self.loader_workers) < 0:
+            raise ConfigError(f"bench.loader_workers={list(self.loader_workers)} must list worker counts >= 0")
+        _positive("bench.loader_iterations", self.loader_iterations)
 
 
 @dataclass

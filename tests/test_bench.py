@@ -1,13 +1,18 @@
 """`lfcc bench` pieces: the bench scene, the network's layer inputs, one row of ops timings, the training
-iteration, the tables; and our network against the same network on Open3D's ops where Open3D is installed."""
+iteration, the data loader rows, the tables; and our network against the same network on Open3D's ops where Open3D is installed."""
 import math
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 
+from pipeline import config
 from pipeline.bench import ops, train
 from pipeline.model.cconv_net import CConvNet
 from pipeline.ops import ConvOptions, cconv_apply, cconv_geometry, radius_search
+from pipeline.paths import CONF_DIR
+
+config.register()
 
 
 def test_bench_scene_is_a_fluid_lattice_between_walls_that_touch_it():
@@ -63,6 +68,20 @@ def test_training_iteration_takes_an_adam_step_on_the_paper_loss():
     row = {"fluid": 30, "boundary": 10, "threads": 1, "ours_it_per_s": 4.0, "ours_no_position_grads_it_per_s": 5.0,
            "open3d_it_per_s": 2.0}
     assert "| 30 | 10 | 1 | 4.00 | 5.00 | 2.00 | 2.00 |" in train.markdown([row])
+
+
+def test_the_loader_rows_train_on_the_store_through_the_training_batches(tiny_data, tmp_path, capsys):
+    _, store = tiny_data
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="bench", overrides=[f"dataset.store={store.path}", "bench.loader_batches=[2]",
+                                                      "bench.loader_workers=[0,2]", "bench.loader_iterations=1",
+                                                      "bench.warmup=0"])
+    rows = train.loader_rows(cfg)
+    assert [(r["batch"], r["workers"], r["iterations"]) for r in rows] == [(2, 0, 1), (2, 2, 1)]
+    assert all(r["it_per_s"] > 0 and 0 <= r["data_wait_fraction"] <= 1 for r in rows)
+    assert train.loader_markdown(rows).splitlines()[3].startswith("| 2 | 2 | cpu | ")
+    cfg.dataset.store = str(tmp_path / "none.zarr")
+    assert train.loader_rows(cfg) == [] and "data loader part is skipped" in capsys.readouterr().out
 
 
 def test_our_network_matches_the_same_network_on_open3d():

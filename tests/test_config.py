@@ -145,9 +145,12 @@ def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
     ("dataset.duration=-1", "dataset.duration"),
     ("dataset.export_walls=some", "dataset.export_walls"),
     ("+model.colour=red", "model.colour"),
+    ("train.num_workers=-1", "train.num_workers"),
+    ("bench.loader_batches=[0]", "bench.loader_batches"),
+    ("bench.loader_workers=[2,-1]", "bench.loader_workers"),
 ])
 def test_out_of_range_values_name_the_key(override, key):
-    primary = "train" if override.lstrip("+").startswith("model") else "data"
+    primary = {"model": "train", "train": "train", "bench": "bench"}.get(key.split(".")[0], "data")
     with pytest.raises(config.ConfigError, match=key.replace(".", "\\.")):
         config.validate(composed(primary, [override]))
 

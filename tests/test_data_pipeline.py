@@ -16,6 +16,7 @@ from pipeline.scenes.spec import SceneSpec
 from pipeline.store.dataset import WindowDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
+from pipeline.train.batches import Batches
 
 
 
@@ -120,8 +121,8 @@ def test_windows_are_consecutive_frames_rotated_about_y(tiny_data):
         assert torch.allclose(torch.linalg.norm(item["box_normals"], dim=1), torch.ones(len(box)), atol=1e-5)
         seen.add((item["scene_id"], item["frame"]))
     assert len(seen) == len(ds)
-    loader = torch.utils.data.DataLoader(ds, batch_size=3, num_workers=2, collate_fn=list)
-    assert sorted((i["scene_id"], i["frame"]) for b in loader for i in b) == sorted(seen)
+    with Batches(ds, 3, num_workers=2) as batches:  # an epoch through two workers, each opening the store
+        assert sorted((i["scene_id"], i["frame"]) for _ in range(6) for i in batches.next()) == sorted(seen)
 
 
 def test_hdf5_round_trip_is_lossless(tiny_data, tmp_path):

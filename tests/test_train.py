@@ -1,4 +1,4 @@
-"""Training: the loss falls, resume is exact, NaN stops cleanly, experiments run, weights convert."""
+"""Training: the loss falls, resume is exact (with DataLoader workers too), NaN stops cleanly, experiments run, weights convert."""
 import os
 import signal
 import subprocess
@@ -55,11 +55,12 @@ def test_a_few_iterations_decrease_the_loss(tiny_data, tmp_path):
     assert mean_loss() < 0.8 * before
 
 
-def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path):
+@pytest.mark.parametrize("workers", [0, 2])
+def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path, workers):
     root, store = tiny_data
     a, b = tmp_path / "a", tmp_path / "b"
     args = train_args(store, "train.iterations=12", "train.checkpoint_every=2", "train.validate_every=100",
-                      "tracking=off")
+                      "tracking=off", f"train.num_workers={workers}")
     assert run_lfcc(*args, root=a).returncode == 0
     proc = subprocess.Popen([LFCC, *args], env={**os.environ, "LFCC_ROOT": str(b)}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -72,6 +73,7 @@ def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path):
     second = run_lfcc(*args, root=b)
     assert second.returncode == 0, second.stderr[-2000:]
     assert killed_at == 12 or "resuming" in second.stdout
+    assert f"% of it waiting for data (train.num_workers={workers})" in second.stdout or killed_at == 12
     sa, sb = load_checkpoint(checkpoint(a)), load_checkpoint(checkpoint(b))
     assert sa["iteration"] == sb["iteration"] == 12
     for k in sa["model"]:
@@ -110,6 +112,7 @@ def test_every_experiment_runs_an_iteration_and_is_tracked(tiny_data, tmp_path, 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("lfcc").experiment_id])
     assert runs and "loss" in runs[0].data.metrics and runs[0].data.params["model.name"] in ("cconv", "pcnn")
+    assert 0 <= runs[0].data.metrics["data_wait_fraction"] <= 1 and "waiting for data" in r.stdout
 
 
 def test_two_process_torchrun(tiny_data, tmp_path):

@@ -4,9 +4,14 @@ network on Open3D's ops (when installed), side by side on the NOTES §3 scene.
 An iteration is the paper's: two steps from ground truth, the loss of eqs. 16-17,
 backward and an Adam step, one scene per batch. Ours is timed with position gradients
 on (the default) and off (as the reference trains).
+
+The data loader part trains on dataset.store's train windows, as `lfcc train` does (its batches,
+rotations and loss), at each of bench.loader_batches with each of bench.loader_workers, and
+reports iterations per second and the share of wall time spent waiting for batches.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,9 +22,12 @@ from pipeline.bench.ops import bench_scene, open3d_network
 from pipeline.timing import machine, median_ms, write_results
 from pipeline.config import TrainConfig
 from pipeline.model.cconv_net import CConvNet
+from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import predict
 from pipeline.model.loss import batch_loss
 from pipeline.scenes.world import GRAVITY
+from pipeline.store.dataset import WindowDataset
+from pipeline.train.batches import Batches
 
 
 def bench_window(n_fluid: int, dt: float) -> dict:
@@ -53,6 +61,49 @@ def markdown(rows: list[dict]) -> str:
                                      for r in rows])
 
 
+def loader_row(cfg, batch_size: int, workers: int) -> dict:
+    """Training iterations drawn through the training loader: it/s and the data-waiting share of wall time."""
+    b, tcfg = cfg.bench, TrainConfig()
+    device = torch_device(b.device, "bench.device")
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    torch.manual_seed(0)
+    net = build_model(cfg.model).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-6)
+    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=tcfg.shuffle_buffer, seed=tcfg.seed)
+    with Batches(data, batch_size, num_workers=workers, device=device) as batches:
+        for k in range(b.warmup + b.loader_iterations):
+            if k == b.warmup:  # timed from here: the workers have started and the first batches are in
+                sync()
+                t0, wait0 = time.perf_counter(), batches.wait_s
+            opt.zero_grad()
+            batch_loss(net, batches.next(), tcfg).backward()
+            opt.step()
+        sync()
+        wall = time.perf_counter() - t0
+        return {"batch": batch_size, "workers": workers, "device": str(device), "iterations": b.loader_iterations,
+                "it_per_s": b.loader_iterations / wall, "data_wait_fraction": (batches.wait_s - wait0) / wall}
+
+
+def loader_rows(cfg) -> list[dict]:
+    """Every loader row; none (said so) where there is no store, as `make bench` runs before `make data`."""
+    if cfg.bench.loader_batches and not (Path(cfg.dataset.store) / "manifest.json").exists():
+        print(f"bench train: no store at dataset.store={cfg.dataset.store}: the data loader part is skipped "
+              f"(build the store with `lfcc data` or point dataset.store at one)", flush=True)
+        return []
+    rows = []
+    for workers in cfg.bench.loader_workers:
+        for size in cfg.bench.loader_batches:
+            print(f"bench train: data loader, batch {size}, {workers} workers ...", flush=True)
+            rows.append(loader_row(cfg, size, workers))
+    return rows
+
+
+def loader_markdown(rows: list[dict]) -> str:
+    return tables.markdown(["batch", "workers", "device", "it/s", "waiting for data"],
+                           [[r["batch"], r["workers"], r["device"], r["it_per_s"],
+                             f"{100 * r['data_wait_fraction']:.0f} %"] for r in rows])
+
+
 def run(cfg) -> Path:
     b = cfg.bench
     out = Path(b.output)
@@ -72,4 +123,10 @@ def run(cfg) -> Path:
             row |= {k.replace("_ms", "_it_per_s"): 1000.0 / v for k, v in list(row.items()) if k.endswith("_ms")}
             rows.append(row)
             tr.log_metrics({k: v for k, v in row.items() if k.endswith("it_per_s")}, step=n)
-        return write_results(out, "train", {**machine(), "rows": rows}, markdown(rows), tr)
+        loader = loader_rows(cfg)
+        for r in loader:
+            tr.log_metrics({f"loader_b{r['batch']}_w{r['workers']}_{k}": r[k]
+                            for k in ("it_per_s", "data_wait_fraction")})
+        table = markdown(rows) + (f"\n\nTraining on {cfg.dataset.store} through the training data loader:\n\n"
+                                  f"{loader_markdown(loader)}" if loader else "")
+        return write_results(out, "train", {**machine(), "rows": rows, "loader": loader}, table, tr)

@@ -1,15 +1,18 @@
 """Training windows from the store: frames (n, n+1, n+2) of one scene plus its boundary.
 
-An IterableDataset, safe with DataLoader workers: each worker opens the store itself,
-takes every num_workers-th window, reads them in scene order (chunk-friendly) into a
-shuffle buffer, and yields from it at random. Samples are rotated about y by a
-random angle (positions, velocities, boundary points, normals and gravity alike). Each sample
-carries its scene's frame interval `dt` and `gravity`, which the step integrates with.
+A map-style dataset whose keys are (window index, rotation angle): `order(epoch)` lists an
+epoch's keys in the order training takes them (windows read in scene order, chunk-friendly,
+into a shuffle buffer and drawn from it at random, each with a random angle about y), from
+(seed, epoch) alone, so a DataLoader's workers only load what the main process names and any
+number of workers gives the same samples in the same order. Each process (each worker) opens
+the store itself. Samples are rotated about y (positions, velocities, boundary points, normals
+and gravity alike). Each sample carries its scene's frame interval `dt` and `gravity`, which the
+step integrates with.
 """
 from __future__ import annotations
 
-import functools
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,17 +29,21 @@ class Window:
     frame: int  # n: the window is frames n, n+1, n+2
 
 
+Key = tuple[int, float | None]  # (index into WindowDataset.windows, angle about y or None: not rotated)
+SCENES_KEPT = 8  # scenes whose static arrays a process keeps: a shuffle buffer spans a few scenes at a time
+
+
 def rotation_y(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=np.float32)
 
 
-class WindowDataset(torch.utils.data.IterableDataset):
+class WindowDataset(torch.utils.data.Dataset):
     def __init__(self, store_path, split: str, window: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
                  seed: int = 0, shard: tuple[int, int] = (0, 1)):
         self.store_path, self.split, self.window = str(store_path), split, window
         self.rotate, self.shuffle_buffer, self.seed = rotate, shuffle_buffer, seed
-        self.epoch = 0
+        self._handles: tuple[int, Store, dict] | None = None  # (process id, its store, its open scenes)
         manifest = Store(self.store_path).manifest()["scenes"]
         self.scene_ids = Store(self.store_path).scenes(split)
         if not self.scene_ids:
@@ -55,29 +62,65 @@ class WindowDataset(torch.utils.data.IterableDataset):
     def __len__(self) -> int:
         return len(self.windows)
 
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
+    def order(self, epoch: int) -> list[Key]:
+        """The epoch's keys in training order; the same in every process for the same (seed, epoch)."""
+        # [seed, epoch, 0]: the stream the single-process reader drew (0 was its worker id), so
+        # checkpoints written before the DataLoader resume on the same windows
+        rng = np.random.default_rng([self.seed, epoch, 0])
+        keys: list[Key] = []
+        buffer: list[int] = []
 
-    @functools.cached_property
-    def _store(self) -> Store:  # opened lazily, once per worker process
-        return Store(self.store_path)
+        def draw() -> None:  # a window from the buffer, then its angle: the order of the draws is the stream
+            i = buffer.pop(int(rng.integers(len(buffer))))
+            keys.append((i, float(rng.uniform(0, 2 * math.pi)) if self.rotate else None))
 
-    @functools.lru_cache(maxsize=8)
+        for i in range(len(self.windows)):
+            buffer.append(i)
+            if len(buffer) >= self.shuffle_buffer:
+                draw()
+        while buffer:
+            draw()
+        return keys
+
+    def __getitem__(self, key: Key) -> dict:
+        index, angle = key
+        return self.sample(self.windows[index], angle)
+
+    def __iter__(self):
+        """The first epoch's samples in training order, loaded in this process (validation, checks)."""
+        return (self[key] for key in self.order(0))
+
+    def __getstate__(self) -> dict:  # a worker started by spawn opens its own handles
+        return {**self.__dict__, "_handles": None}
+
+    def _open(self) -> tuple[Store, dict]:
+        """This process's store and open scenes: zarr handles are opened lazily in each process (each
+        DataLoader worker), never shared with the process that forked it."""
+        if self._handles is None or self._handles[0] != os.getpid():
+            self._handles = (os.getpid(), Store(self.store_path), {})
+        return self._handles[1], self._handles[2]
+
     def _scene(self, scene_id: str) -> dict:
-        g = self._store.open_checked(scene_id)
-        dt, gravity = step_constants(g.attrs, scene_id)
-        return {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
-                "viscosity": viscosity_coefficient(g.attrs["spec"]), "dt": dt,
-                "gravity": np.asarray(gravity, dtype=np.float32)}
+        store, scenes = self._open()
+        if scene_id not in scenes:
+            if len(scenes) >= SCENES_KEPT:
+                del scenes[next(iter(scenes))]  # the scene opened first
+            g = store.open_checked(scene_id)
+            dt, gravity = step_constants(g.attrs, scene_id)
+            scenes[scene_id] = {"group": g, "box": g["boundary_points"][...], "normals": g["boundary_normals"][...],
+                                "viscosity": viscosity_coefficient(g.attrs["spec"]), "dt": dt,
+                                "gravity": np.asarray(gravity, dtype=np.float32)}
+        return scenes[scene_id]
 
-    def sample(self, w: Window, rng: np.random.Generator | None = None) -> dict:
+    def sample(self, w: Window, angle: float | None = None) -> dict:
+        """Window w, rotated about y by angle (None: as stored)."""
         s = self._scene(w.scene_id)
         frames = slice(w.frame, w.frame + self.window)
         pos = s["group"]["positions"][frames]
         vel = s["group"]["velocities"][frames]
         box, normals, gravity = s["box"], s["normals"], s["gravity"]
-        if self.rotate and rng is not None:
-            R = rotation_y(float(rng.uniform(0, 2 * math.pi)))
+        if angle is not None:
+            R = rotation_y(angle)
             pos, vel, box, normals, gravity = pos @ R.T, vel @ R.T, box @ R.T, normals @ R.T, gravity @ R.T
         item = {f"pos{k}": torch.from_numpy(np.ascontiguousarray(pos[k])) for k in range(self.window)}
         item |= {f"vel{k}": torch.from_numpy(np.ascontiguousarray(vel[k])) for k in range(self.window)}
@@ -87,17 +130,3 @@ class WindowDataset(torch.utils.data.IterableDataset):
                  "dt": s["dt"], "gravity": torch.from_numpy(np.ascontiguousarray(gravity)),
                  "scene_id": w.scene_id, "frame": w.frame}
         return item
-
-    def __iter__(self):
-        info = torch.utils.data.get_worker_info()
-        wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
-        rng = np.random.default_rng([self.seed, self.epoch, wid])
-        mine = self.windows[wid::nworkers]
-        buffer: list[Window] = []
-        for w in mine:
-            buffer.append(w)
-            if len(buffer) >= self.shuffle_buffer:
-                yield self.sample(buffer.pop(int(rng.integers(len(buffer)))), rng)
-        while buffer:
-            yield self.sample(buffer.pop(int(rng.integers(len(buffer)))), rng)
-

@@ -2,8 +2,10 @@
 
 Loss of eqs. 16-17 over two steps (pipeline.model.loss), Adam with the step schedule,
 batches of scenes with different particle counts (a list), random rotation about y.
-Checkpoints (pipeline.train.checkpoint) are written every train.checkpoint_every iterations
-and a rerun resumes from the last one with the same schedule, if its config differs only in
+Batches come through a DataLoader with train.num_workers workers (pipeline.train.batches): the
+same windows in the same order for any number; the share of wall time spent waiting for them is
+logged (data_wait_fraction) and printed at the end. Checkpoints (pipeline.train.checkpoint) are
+written every train.checkpoint_every iterations and a rerun resumes from the last one with the same schedule, if its config differs only in
 keys safe to change (train.resume says what else to do). A checkpoint is written only when its
 weights and their loss are finite, and a non-finite loss or weights stop training, keeping the
 last good checkpoint. Under torchrun every rank trains on its own share of the windows and
@@ -29,10 +31,11 @@ from pipeline.model.integrate import window_steps
 from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
+from pipeline.train.batches import Batches, to_device
 from pipeline.train.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
 
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
-# (train.num_workers and stage: keys that only checkpoints written before they were removed carry)
+# (train.num_workers changes who reads the windows, not which; stage: a key only old checkpoints carry)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
                   "train.num_workers", "train.resume", "tracking", "paths", "stage")
 
@@ -41,36 +44,6 @@ def lr_factor(iteration: int, total: int, schedule: str) -> float:
     """x1 until half-way, then halved at 50/60/70/80/90 % (reference: 5 halvings; paper: 6)."""
     marks = [0.5, 0.6, 0.7, 0.8, 0.9] + ([0.95] if schedule == "paper" else [])
     return 0.5 ** sum(iteration >= m * total for m in marks)
-
-
-def to_device(s: dict, device) -> dict:
-    return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in s.items()}
-
-
-class Batches:
-    """Endless batches over epochs, resumable at (epoch, samples already taken in it)."""
-
-    def __init__(self, dataset: WindowDataset, batch_size: int, epoch: int = 0, taken: int = 0):
-        self.dataset, self.batch_size, self.epoch, self.taken = dataset, batch_size, epoch, taken
-        self._it = self._start()
-
-    def _start(self):
-        self.dataset.set_epoch(self.epoch)
-        it = iter(self.dataset)
-        for _ in range(self.taken):
-            next(it)
-        return it
-
-    def next(self) -> list[dict]:
-        batch = []
-        while len(batch) < self.batch_size:
-            try:
-                batch.append(next(self._it))
-                self.taken += 1
-            except StopIteration:
-                self.epoch, self.taken = self.epoch + 1, 0
-                self._it = self._start()
-        return batch
 
 
 def changed_keys(old_yaml: str, cfg) -> list[str]:
@@ -180,46 +153,49 @@ def train(cfg, run) -> Path:
     start, epoch, taken = (state["iteration"], state["epoch"], state["taken"]) if state else (0, 0, 0)
     if state and rank == 0:
         print(f"lfcc train: resuming from {last} at iteration {start}")
-    batches = Batches(data, t.batch_size, epoch, taken)
     try:
         valid = WindowDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
     except ValueError:
         valid = None
-    bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
-    t0, done = time.monotonic(), 0
-    for it in range(start, t.iterations):
-        batch = [to_device(s, device) for s in batches.next()]
-        opt.zero_grad(set_to_none=True)
-        loss = batch_loss(model, batch, t)
-        value = float(loss.detach())
-        if not torch.isfinite(loss):
-            run.log_metric("nonfinite_at", it)
-            raise StageFailed(f"non-finite loss ({value}) at iteration {it}; stopping. {_kept(last)}")
-        loss.backward()
-        if world > 1:
-            for p in model.parameters():
-                if p.grad is not None:
-                    dist.all_reduce(p.grad)
-                    p.grad /= world
-        opt.step()
-        sched.step()
-        done += 1
-        rate = done / (time.monotonic() - t0)
-        run.log_metrics({"loss": value, "lr": sched.get_last_lr()[0], "it_per_s": rate}, step=it + 1)
-        bar.set_postfix(loss=f"{value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
-        bar.update(1)
-        validate = rank == 0 and valid is not None and (it + 1) % t.validate_every == 0
-        keep = rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations)
-        if (validate or keep) and (problem := divergence(model, batch, t)):
-            run.log_metric("nonfinite_at", it + 1)
-            raise StageFailed(f"{problem} after iteration {it + 1} (lower train.lr?); stopping. {_kept(last)}")
-        if validate:
-            run.log_metrics(validation_errors(model, valid, device), step=it + 1)
-        if keep:
-            save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id)
-    bar.close()
+    with Batches(data, t.batch_size, epoch, taken, t.num_workers, device) as batches:
+        bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
+        t0, done = time.perf_counter(), 0
+        for it in range(start, t.iterations):
+            batch = batches.next()
+            opt.zero_grad(set_to_none=True)
+            loss = batch_loss(model, batch, t)
+            value = float(loss.detach())
+            if not torch.isfinite(loss):
+                run.log_metric("nonfinite_at", it)
+                raise StageFailed(f"non-finite loss ({value}) at iteration {it}; stopping. {_kept(last)}")
+            loss.backward()
+            if world > 1:
+                for p in model.parameters():
+                    if p.grad is not None:
+                        dist.all_reduce(p.grad)
+                        p.grad /= world
+            opt.step()
+            sched.step()
+            done += 1
+            elapsed = time.perf_counter() - t0
+            run.log_metrics({"loss": value, "lr": sched.get_last_lr()[0], "it_per_s": done / elapsed,
+                             "data_wait_fraction": batches.wait_s / elapsed}, step=it + 1)
+            bar.set_postfix(loss=f"{value:.4f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+            bar.update(1)
+            validate = rank == 0 and valid is not None and (it + 1) % t.validate_every == 0
+            keep = rank == 0 and ((it + 1) % t.checkpoint_every == 0 or it + 1 == t.iterations)
+            if (validate or keep) and (problem := divergence(model, batch, t)):
+                run.log_metric("nonfinite_at", it + 1)
+                raise StageFailed(f"{problem} after iteration {it + 1} (lower train.lr?); stopping. {_kept(last)}")
+            if validate:
+                run.log_metrics(validation_errors(model, valid, device), step=it + 1)
+            if keep:
+                save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id)
+        bar.close()
     final = ckdir / "model.pt"
     if rank == 0:
+        if done:
+            print(_summary(done, time.perf_counter() - t0, batches.wait_s, t.num_workers))
         if not last.exists():
             save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg, run.run_id)
         save_weights(final, model)
@@ -230,6 +206,11 @@ def train(cfg, run) -> Path:
     if world > 1:
         dist.barrier()
     return final
+
+
+def _summary(done: int, elapsed: float, wait_s: float, workers: int) -> str:
+    return (f"lfcc train: {done} iterations in {elapsed:.1f} s ({done / elapsed:.2f} it/s), "
+            f"{100 * wait_s / elapsed:.0f} % of it waiting for data (train.num_workers={workers})")
 
 
 def _kept(last: Path) -> str:
