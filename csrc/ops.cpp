@@ -39,7 +39,7 @@ TORCH_LIBRARY(lfcc, m) {
         "str interpolation, str mapping, bool align_corners, str window, bool normalize) -> "
         "(Tensor grad_inp_positions, Tensor grad_out_positions, Tensor grad_extents)");
   m.def("cconv_apply(Tensor filters, Tensor inp_features, Tensor corner_index, Tensor corner_weight, "
-        "Tensor neighbors_index, Tensor neighbors_row_splits) -> Tensor");
+        "Tensor neighbors_index, Tensor neighbors_row_splits, bool bf16=False) -> Tensor");
   m.def("cconv_apply_backward(Tensor grad_out, Tensor filters, Tensor inp_features, Tensor corner_index, "
         "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask) -> "
         "(Tensor grad_filters, Tensor grad_inp_features, Tensor grad_corner_weight)");

@@ -266,11 +266,21 @@ class ModelConfig:
     normalize: bool = False
     use_viscosity: bool = False
     pcnn_hidden: int = 32
+    # How inference runs, not what was learned (RUNTIME_KEYS: a checkpoint's stored values give way to the
+    # command line's). bf16: the convolutions' GEMMs on bf16 operands, fp32 accumulation (fp32 where the CPU
+    # has no native bf16); training refuses it. chunk_queries > 0: a frame of more fluid particles than that
+    # runs search, geometry and convolution per chunk of that many, so its pairs never all exist at once
+    # (large frames; the same bits as the whole frame); 0: always the whole frame.
+    precision: str = "fp32"  # fp32 | bf16
+    chunk_queries: int = 0
 
     def __post_init__(self) -> None:
         from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
 
         _choice("model.name", self.name, ("cconv", "pcnn"))
+        _choice("model.precision", self.precision, ("fp32", "bf16"))
+        if self.chunk_queries < 0:
+            raise ConfigError(f"model.chunk_queries={self.chunk_queries} must be >= 0 (0: no chunking)")
         _choice("model.interpolation", self.interpolation, INTERPOLATIONS)
         _choice("model.mapping", self.mapping, MAPPINGS)
         _choice("model.window", self.window, WINDOWS)
@@ -280,6 +290,8 @@ class ModelConfig:
             raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
         _positive("model.particle_radius", self.particle_radius)
         _positive("model.radius_scale", self.radius_scale)
+
+    RUNTIME_KEYS = ("precision", "chunk_queries")
 
     @property
     def extent(self) -> float:
@@ -429,13 +441,23 @@ class BenchConfig:
     warmup: int = 1
     with_open3d: bool = True
     with_reference: bool = True
+    # the ops bench's scale table: one forward frame per size and precision, each in a fresh process (its
+    # peak RSS), chunked by chunk_queries above that many fluid particles; [] leaves the table out
+    scale_sizes: list[int] = field(default_factory=lambda: [10000, 100000, 1000000])
+    scale_repeats: int = 2
+    chunk_queries: int = 65536
     output: str = "${paths.reports}/bench"
 
     def __post_init__(self) -> None:
         _choice("bench.target", self.target, ("ops", "groundtruth", "train"))
         _positive("bench.repeats", self.repeats)
+        _positive("bench.scale_repeats", self.scale_repeats)
         if not self.sizes or min(self.sizes) < 1:
             raise ConfigError("bench.sizes must list positive particle counts")
+        if self.scale_sizes and min(self.scale_sizes) < 1:
+            raise ConfigError("bench.scale_sizes must list positive particle counts (or be [] for no scale table)")
+        if self.chunk_queries < 0:
+            raise ConfigError(f"bench.chunk_queries={self.chunk_queries} must be >= 0 (0: no chunking)")
 
 
 @dataclass

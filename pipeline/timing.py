@@ -1,14 +1,16 @@
 """Timing shared by eval, the benchmarks, the sweeps and the rollouts: medians of wall time, the machine
-a timing was taken on, and writing timing results."""
+a timing was taken on, power-law fits of cost against size, and writing timing results."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from pipeline.paths import atomic_write_text
@@ -32,6 +34,12 @@ def timings_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> list[float]:
 def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
     """Median of timings_ms."""
     return statistics.median(timings_ms(fn, repeats, warmup, sync))
+
+
+def fit_power_law(counts, times) -> dict:
+    """t = a N^b by least squares on log t = log a + b log N: {exponent: b, coefficient: a}."""
+    b, log_a = np.polyfit(np.log(np.asarray(counts, float)), np.log(np.asarray(times, float)), 1)
+    return {"exponent": float(b), "coefficient": float(math.exp(log_a))}
 
 
 def machine() -> dict:

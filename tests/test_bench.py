@@ -40,7 +40,10 @@ def test_layer_inputs_are_what_the_forward_gives_each_convolution():
 def test_one_ops_row_times_every_layer_and_path():
     row = ops.bench_size(40, repeats=1, warmup=0, with_open3d=False, with_reference=True)
     assert row["fluid"] == 40 and row["fluid_neighbors_mean"] > 0 and row["boundary_neighbors_mean"] > 0
-    assert set(row["search_ms"]) == {"ours", "torch"} and set(row["frame_forward_ms"]) == {"ours", "torch"}
+    assert set(row["search_ms"]) == {"ours", "torch"}
+    assert set(row["frame_forward_ms"]) == {"ours", "ours_bf16", "torch"}
+    assert set(row["gemm_floor_ms"]) == {"fp32", "bf16"} and all(v > 0 for v in row["gemm_floor_ms"].values())
+    assert 0 <= row["bf16_max_diff_rel"] < 1e-2 and isinstance(row["bf16_native"], bool)
     assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads"}
     assert set(row["layers"]) == set(ops.LAYERS) and row["layers"]["conv1"]["shape"] == "96->64"
     assert all(v > 0 for d in (row["search_ms"], row["frame_forward_ms"]) for v in d.values())
@@ -49,7 +52,34 @@ def test_one_ops_row_times_every_layer_and_path():
     assert frames.startswith(f"| 40 | {row['boundary']} | ") and frames.endswith("| – | – | – |")  # no O3D: no ratio
     assert f"{row['search_ms']['ours']:.1f} / – / {row['search_ms']['torch']:.1f}" in frames
     assert table.count("| 40 | conv") == len(ops.LAYERS)
+    floors = table.split("\n\n")[1].splitlines()[2]
+    fwd, floor = row["frame_forward_ms"], row["gemm_floor_ms"]
+    assert floors.startswith(f"| 40 | {fwd['ours']:.1f} / {fwd['ours_bf16']:.1f} | ")
+    assert floors.endswith(f"| {fwd['ours'] / floor['fp32']:.2f} / {fwd['ours_bf16'] / floor['bf16']:.2f} |")
+    assert "| – |" in floors  # no Open3D: no bf16 ratio against it
     assert ops.ratio(row, "search_ms") is None  # no Open3D column: no ratio
+
+
+def test_a_scale_row_is_one_frame_in_a_fresh_process_with_its_peak_memory():
+    row = ops.scale_row(70, "fp32", 30, repeats=1, warmup=0)
+    assert (row["fluid"], row["precision"]) == (70, "fp32") and row["forward_ms"] > 0
+    assert row["peak_rss_mib"] >= row["rss_before_mib"] > 0
+
+
+def test_the_scale_table_fits_growth_per_precision(monkeypatch):
+    def fake_row(n, precision, chunk, repeats, warmup):  # t = 2 N^1.5, rss = 100 N^0.5; one size failed
+        if n == 4000 and precision == "bf16":
+            return {"fluid": n, "precision": precision, "error": "exit -9: "}
+        return {"fluid": n, "boundary": n // 2, "precision": precision, "forward_ms": 2 * n ** 1.5,
+                "rss_before_mib": 50.0, "peak_rss_mib": 100 * n ** 0.5}
+    monkeypatch.setattr(ops, "scale_row", fake_row)
+    result = ops.scale([1000, 4000, 16000], 1, 0, 2000)
+    assert result["fits"]["fp32"]["time"]["exponent"] == pytest.approx(1.5)
+    assert result["fits"]["fp32"]["peak_rss"]["exponent"] == pytest.approx(0.5)
+    assert result["fits"]["bf16"]["time"]["coefficient"] == pytest.approx(2.0)  # from the sizes that ran
+    table = ops.scale_markdown(result)
+    assert f"| 4000 | 2000 | {2 * 4000 ** 1.5:.1f} / failed | {100 * 4000 ** 0.5:.0f} / failed | 50 |" in table
+    assert "fp32: time ~ N^1.50, peak RSS ~ N^0.50" in table and "above 2000 fluid particles run chunked" in table
 
 
 def test_training_iteration_takes_an_adam_step_on_the_paper_loss():

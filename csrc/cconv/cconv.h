@@ -21,9 +21,16 @@
 //   Exact, through the mapping, the interpolation weights, the window and psi.
 //
 // lfcc::cconv_apply(filters [kz,ky,kx,Cin,Cout], inp_features [Nin,Cin], corner_index,
-//     corner_weight, neighbors_index, neighbors_row_splits) -> out [Nq, Cout]
+//     corner_weight, neighbors_index, neighbors_row_splits, bf16 = false) -> out [Nq, Cout]
 //   Per block of output rows: a patch [rows, kz*ky*kx*Cin] built in cache, then one GEMM.
-// lfcc::cconv_apply_backward(grad_out, <the same inputs>, output_mask[3])
+//   bf16 (float32 inputs only; for inference): the patch is built in fp32, then it and W are
+//   rounded to bf16 and the GEMM accumulates in fp32; its result is rounded to bf16 once more
+//   before it is widened into the float32 output (ATen's CPU mm has no bf16 -> fp32 form), so
+//   out carries ~2^-8 relative error per layer. Layers on the features-first path
+//   (4 Cout <= Cin, e.g. 64 -> 3) ignore the flag and stay fp32. Positions, geometry and
+//   search are untouched by it. It has no backward: autograd refuses to differentiate a
+//   bf16 apply (pipeline/ops/registration.py); train in fp32.
+// lfcc::cconv_apply_backward(grad_out, <the same inputs but bf16>, output_mask[3])
 //   -> grad_filters, grad_inp_features, grad_corner_weight (undefined where not asked).
 //
 // dtypes: float32 or float64, the same for positions, extents, features and filters.

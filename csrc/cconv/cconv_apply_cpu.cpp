@@ -10,6 +10,13 @@
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
 // pairs and taps of coef * G[nbr, tap, :]. The network's last layer (64 -> 3) is such a case.
+//
+// bf16 (inference only): each patch row is still built in fp32 (sums of many pairs), then
+// rounded to bf16 into a block of up to twice the fp32 one's rows (same bytes; AMX tiles
+// want >= 16 rows); W2d is rounded once per call; the GEMM runs on bf16 (oneDNN: AMX or
+// AVX512-BF16 where present) with fp32 accumulation and its [rows, Cout] result is widened
+// into the fp32 output. The features-first path stays fp32: its GEMM (K = Cin = 64, [Nin,
+// taps*Cout]) is small, and the layer it serves is the one that writes dx.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -63,28 +70,69 @@ int64_t rows_per_block(int64_t row_bytes) {
   return std::max<int64_t>(1, std::min<int64_t>(64, (int64_t(1) << 19) / std::max<int64_t>(row_bytes, 1)));
 }
 
-// patch rows [r0, r1) of the im2col matrix
+// row r of the im2col matrix, added into `row` (zeroed by the caller)
 template <typename T>
-void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch) {
-  const int64_t KC = in.taps * in.cin, cin = in.cin, C = in.C;
+inline void build_row(const ApplyInputs& in, int64_t r, T* __restrict__ row) {
+  const int64_t cin = in.cin, C = in.C;
   const int64_t* rs = in.rs.data_ptr<int64_t>();
   const int64_t* nbr = in.nbr.data_ptr<int64_t>();
   const int32_t* cidx = in.cidx.data_ptr<int32_t>();
   const T* cw = in.cw.data_ptr<T>();
   const T* feat = in.feat.data_ptr<T>();
-  std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
-  for (int64_t r = r0; r < r1; ++r) {
-    T* __restrict__ row = patch + (r - r0) * KC;
-    for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
-      const T* __restrict__ f = feat + nbr[p] * cin;
-      for (int64_t c = 0; c < C; ++c) {
-        const T w = cw[p * C + c];
-        if (w == T(0)) continue;
-        T* __restrict__ dst = row + int64_t(cidx[p * C + c]) * cin;
-        for (int64_t k = 0; k < cin; ++k) dst[k] += w * f[k];
-      }
+  for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
+    const T* __restrict__ f = feat + nbr[p] * cin;
+    for (int64_t c = 0; c < C; ++c) {
+      const T w = cw[p * C + c];
+      if (w == T(0)) continue;
+      T* __restrict__ dst = row + int64_t(cidx[p * C + c]) * cin;
+      for (int64_t k = 0; k < cin; ++k) dst[k] += w * f[k];
     }
   }
+}
+
+// patch rows [r0, r1) of the im2col matrix
+template <typename T>
+void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch) {
+  const int64_t KC = in.taps * in.cin;
+  std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
+  for (int64_t r = r0; r < r1; ++r) build_row<T>(in, r, patch + (r - r0) * KC);
+}
+
+// out_rows = patch[:rows] @ W with `patch` holding B rows (those past `rows` zeroed here). Every GEMM
+// has B rows: MKL rounds a row differently when M < 4 (its small-M path), so a short tail block
+// would make a row's value depend on how the output rows were split into calls; with a fixed M
+// the chunked network (pipeline/model/cconv_net.py ChunkedGeometry) reproduces the whole frame's bits.
+template <typename T>
+void block_mm(T* patch, int64_t rows, int64_t B, int64_t KC, const at::Tensor& W, at::Tensor out_rows) {
+  const auto opts = W.options();
+  if (rows == B && out_rows.scalar_type() == W.scalar_type()) {
+    at::mm_out(out_rows, at::from_blob(patch, {B, KC}, opts), W);
+    return;
+  }
+  std::memset(patch + rows * KC, 0, sizeof(T) * (B - rows) * KC);
+  out_rows.copy_(at::mm(at::from_blob(patch, {B, KC}, opts), W).narrow(0, 0, rows));
+}
+
+// The forward's GEMMs in bf16 (see the top of this file); float32 inputs only.
+void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
+  const int64_t KC = in.taps * in.cin;
+  const int64_t B = rows_per_block(KC * sizeof(c10::BFloat16));
+  const int64_t nblocks = (in.num_out + B - 1) / B;
+  const auto W = in.W2d.to(at::kBFloat16);
+  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
+    std::vector<float> row(KC);
+    std::vector<c10::BFloat16> patch(B * KC);
+    for (int64_t blk = b; blk < e; ++blk) {
+      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+      for (int64_t r = r0; r < r1; ++r) {
+        std::fill(row.begin(), row.end(), 0.f);
+        build_row<float>(in, r, row.data());
+        c10::BFloat16* dst = patch.data() + (r - r0) * KC;
+        for (int64_t k = 0; k < KC; ++k) dst[k] = c10::BFloat16(row[k]);  // round to nearest even
+      }
+      block_mm(patch.data(), r1 - r0, B, KC, W, out.narrow(0, r0, r1 - r0));
+    }
+  });
 }
 
 template <typename T>
@@ -92,15 +140,12 @@ void apply_forward(const ApplyInputs& in, at::Tensor& out) {
   const int64_t KC = in.taps * in.cin;
   const int64_t B = rows_per_block(KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
-  const auto opts = in.W2d.options();
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     std::vector<T> patch(B * KC);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
       build_patch<T>(in, r0, r1, patch.data());
-      auto pv = at::from_blob(patch.data(), {r1 - r0, KC}, opts);
-      auto ov = out.narrow(0, r0, r1 - r0);
-      at::mm_out(ov, pv, in.W2d);
+      block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
     }
   });
 }
@@ -169,10 +214,28 @@ at::Tensor features_first_filters(const ApplyInputs& in) {
   return in.W2d.view({in.taps, in.cin, in.cout}).permute({1, 0, 2}).reshape({in.cin, in.taps * in.cout});
 }
 
+// G = feat @ Wp in single-threaded GEMMs of a fixed 64 rows (block_mm): a multithreaded mm splits the
+// rows by their count, giving a row bits that depend on how many input points the call has.
+template <typename T>
+at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) {
+  const int64_t n = in.feat.size(0), cin = in.cin, B = 64;
+  auto G = at::empty({n, Wp.size(1)}, Wp.options());
+  const T* feat = in.feat.data_ptr<T>();
+  at::parallel_for(0, (n + B - 1) / B, 1, [&](int64_t b, int64_t e) {
+    std::vector<T> block(B * cin);
+    for (int64_t blk = b; blk < e; ++blk) {
+      const int64_t r0 = blk * B, rows = std::min(n, r0 + B) - r0;
+      std::memcpy(block.data(), feat + r0 * cin, sizeof(T) * rows * cin);
+      block_mm<T>(block.data(), rows, B, cin, Wp, G.narrow(0, r0, rows));
+    }
+  });
+  return G;
+}
+
 template <typename T>
 void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out) {
   const int64_t TC = in.taps * in.cout, cout = in.cout, C = in.C;
-  const auto G = at::mm(in.feat, features_first_filters(in));
+  const at::Tensor G = features_first_products<T>(in, features_first_filters(in));
   const T* g = G.data_ptr<T>();
   const int64_t* rs = in.rs.data_ptr<int64_t>();
   const int64_t* nbr = in.nbr.data_ptr<int64_t>();
@@ -245,11 +308,17 @@ bool features_first(const ApplyInputs& in) { return 4 * in.cout <= in.cin; }
 
 at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                            const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
-                           const at::Tensor& neighbors_row_splits) {
+                           const at::Tensor& neighbors_row_splits, bool bf16) {
   const auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index,
                               neighbors_row_splits);
+  TORCH_CHECK(!bf16 || filters.scalar_type() == at::kFloat, "bf16=True takes float32 filters, features and "
+              "corner weights (it rounds them for the GEMMs); got ", filters.scalar_type());
   auto out = at::empty({in.num_out, in.cout}, filters.options());
   if (in.num_out == 0) return out;
+  if (bf16 && !features_first(in)) {
+    apply_forward_bf16(in, out);
+    return out;
+  }
   AT_DISPATCH_FLOATING_TYPES(filters.scalar_type(), "cconv_apply", [&] {
     if (features_first(in)) apply_forward_features_first<scalar_t>(in, out);
     else apply_forward<scalar_t>(in, out);

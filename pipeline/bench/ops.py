@@ -2,20 +2,29 @@
 implementation and, when installed, Open3D's ContinuousConv / FixedRadiusSearch, on
 identical inputs (NOTES §3 scene: jittered fluid lattice at 0.05 m, walls at the
 reference surface density, R = 0.1125 m, the paper's network and layer shapes).
+Beside each frame: the same network with model.precision=bf16, and the GEMM floor (the
+frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one forward frame per
+size and precision in a fresh process, its time and peak RSS, with power-law growth fits.
 """
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import torch
 from torch import nn
 
+import pipeline
 from pipeline import tables, tracking
-from pipeline.timing import machine, median_ms, write_results
+from pipeline.timing import fit_power_law, machine, median_ms, timings_ms, write_results
 from pipeline.config import ModelConfig
 from pipeline.model.cconv_net import CConvNet, StepGeometry
 from pipeline.ops import Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops.cconv import bf16_supported
 
 SPACING = 0.05
 
@@ -132,12 +141,31 @@ def layer_inputs(net: CConvNet, pos, vel, box, normals) -> dict[str, tuple]:
     return inputs
 
 
+def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
+    """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands,
+    in fp32 and in bf16 (what the apply op's blocks add up to, without building a patch), summed."""
+    taps = math.prod(net.shape.kernel_size)
+    floor = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        total = 0.0
+        for layer in LAYERS:
+            conv = getattr(net, layer)
+            a = torch.randn(n_fluid, taps * conv.in_channels).to(dtype)
+            b = torch.randn(taps * conv.in_channels, conv.out_channels).to(dtype)
+            total += t(lambda: torch.mm(a, b))
+            del a
+        floor[name] = total
+    return floor
+
+
 def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_reference: bool) -> dict:
     torch.manual_seed(0)
     pos, vel, box, normals = bench_scene(n_fluid)
     net = CConvNet()
     ref_net = CConvNet(backend="torch")
     ref_net.load_state_dict(net.state_dict())
+    bf16_net = CConvNet(ModelConfig(precision="bf16"))
+    bf16_net.load_state_dict(net.state_dict())
     o3d = open3d_network(net) if with_open3d else None
     R = 0.5 * net.shape.extent
     t = lambda fn: median_ms(fn, repeats, warmup)  # noqa: E731
@@ -198,7 +226,12 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
             model(p, v, box, normals).square().sum().backward()
         return run
 
-    row["frame_forward_ms"] = {"ours": t(frame_fwd(net))}
+    row["frame_forward_ms"] = {"ours": t(frame_fwd(net)), "ours_bf16": t(frame_fwd(bf16_net))}
+    row["bf16_native"] = bf16_supported()  # False: the bf16 column ran in fp32 (the fallback)
+    with torch.no_grad():
+        dx, dx16 = net(pos, vel, box, normals), bf16_net(pos, vel, box, normals)
+    row["bf16_max_diff_rel"] = float((dx16 - dx).abs().max() / dx.abs().max())
+    row["gemm_floor_ms"] = gemm_floor_ms(net, n_fluid, t)
     row["frame_fwd_bwd_ms"] = {"ours": t(frame_fb(net, False)), "ours_with_position_grads": t(frame_fb(net, True))}
     if with_reference:
         row["frame_forward_ms"]["torch"] = t(frame_fwd(ref_net))
@@ -220,9 +253,6 @@ def markdown(rows: list[dict]) -> str:
     def times(d, *keys):
         return " / ".join(f"{d[k]:.1f}" if k in d else "–" for k in keys)
 
-    def ratio3(x):
-        return None if x is None else f"{x:.3f}"
-
     frames = tables.markdown(
         ["fluid", "boundary", "threads", "search ours / O3D / torch (ms)", "frame fwd ours / O3D / torch (ms)",
          "frame fwd+bwd ours / ours+pos / O3D (ms)", "fwd ratio", "fwd+bwd ratio", "search ratio"],
@@ -235,7 +265,102 @@ def markdown(rows: list[dict]) -> str:
         ["fluid", "layer", "shape", "fwd ours / O3D / torch (ms)", "fwd+bwd ours / O3D (ms)"],
         [[r["fluid"], name, e["shape"], times(e, "ours_forward_ms", "open3d_forward_ms", "torch_forward_ms"),
           times(e, "ours_fwd_bwd_ms", "open3d_fwd_bwd_ms")] for r in rows for name, e in r["layers"].items()])
-    return f"{frames}\n\n{layers}"
+    return f"{frames}\n\n{floors(rows)}\n\n{layers}"
+
+
+def floors(rows: list[dict]) -> str:
+    """bf16 beside fp32, and both against the frame's GEMMs alone."""
+    def over(a, b):
+        return f"{a / b:.2f}"
+
+    return tables.markdown(
+        ["fluid", "frame fwd fp32 / bf16 (ms)", "bf16 native", "bf16 ratio vs O3D", "bf16 max diff / max dx",
+         "GEMM floor fp32 / bf16 (ms)", "frame / floor fp32 / bf16"],
+        [[r["fluid"], f"{r['frame_forward_ms']['ours']:.1f} / {r['frame_forward_ms']['ours_bf16']:.1f}",
+          "yes" if r["bf16_native"] else "no (ran fp32)",
+          ratio3(ratio(r, "frame_forward_ms", "ours_bf16")), f"{r['bf16_max_diff_rel']:.1e}",
+          f"{r['gemm_floor_ms']['fp32']:.1f} / {r['gemm_floor_ms']['bf16']:.1f}",
+          f"{over(r['frame_forward_ms']['ours'], r['gemm_floor_ms']['fp32'])} / "
+          f"{over(r['frame_forward_ms']['ours_bf16'], r['gemm_floor_ms']['bf16'])}"] for r in rows])
+
+
+def ratio3(x):
+    return "–" if x is None else f"{x:.3f}"
+
+
+SCALE_CHILD = "from pipeline.bench.ops import scale_child; scale_child({args})"
+
+
+def memory_mib(key: str) -> float:
+    """VmHWM (peak resident set) or VmRSS of this process from /proc/self/status; ru_maxrss where there is none."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(f"{key}:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def scale_child(n_fluid: int, precision: str, chunk_queries: int, repeats: int, warmup: int, threads: int) -> None:
+    """In a fresh process: one forward frame of the paper's network on bench_scene(n_fluid); prints a JSON
+    line with its median time and the process's peak RSS (imports and the scene included: rss_before_mib)."""
+    torch.set_num_threads(threads)
+    pos, vel, box, normals = bench_scene(n_fluid)
+    torch.manual_seed(0)
+    net = CConvNet(ModelConfig(precision=precision, chunk_queries=chunk_queries)).eval()
+    before = memory_mib("VmRSS")
+    with torch.no_grad():
+        times = timings_ms(lambda: net(pos, vel, box, normals), repeats, warmup)
+    print(json.dumps({"fluid": n_fluid, "boundary": box.shape[0], "precision": precision,
+                      "forward_ms": sorted(times)[len(times) // 2], "rss_before_mib": before,
+                      "peak_rss_mib": memory_mib("VmHWM")}))
+
+
+def scale_row(n_fluid: int, precision: str, chunk_queries: int, repeats: int, warmup: int) -> dict:
+    args = f"{n_fluid}, {precision!r}, {chunk_queries}, {repeats}, {warmup}, {torch.get_num_threads()}"
+    root = str(Path(pipeline.__file__).parent.parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.run([sys.executable, "-c", SCALE_CHILD.format(args=args)], capture_output=True, text=True,
+                          env=env)
+    if proc.returncode != 0:  # e.g. killed for memory: the table says so, the other sizes still run
+        return {"fluid": n_fluid, "precision": precision, "error": f"exit {proc.returncode}: "
+                f"{(proc.stderr.strip().splitlines() or [''])[-1][:200]}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def scale(sizes, repeats: int, warmup: int, chunk_queries: int) -> dict:
+    """The scale rows (fluid x precision) and, per precision, power-law fits of time and peak RSS."""
+    rows = [scale_row(n, p, chunk_queries, repeats, warmup) for n in sizes for p in ("fp32", "bf16")]
+    fits = {}
+    for p in ("fp32", "bf16"):
+        ok = [r for r in rows if r["precision"] == p and "error" not in r]
+        if len({r["fluid"] for r in ok}) >= 2:
+            fits[p] = {"time": fit_power_law([r["fluid"] for r in ok], [r["forward_ms"] for r in ok]),
+                       "peak_rss": fit_power_law([r["fluid"] for r in ok], [r["peak_rss_mib"] for r in ok])}
+    return {"chunk_queries": chunk_queries, "bf16_native": bf16_supported(), "rows": rows, "fits": fits}
+
+
+def scale_markdown(result: dict) -> str:
+    def cell(r, key, fmt):
+        return "failed" if r is None or "error" in r else format(r[key], fmt)
+
+    by = {(r["fluid"], r["precision"]): r for r in result["rows"]}
+    sizes = sorted({r["fluid"] for r in result["rows"]})
+    table = tables.markdown(
+        ["fluid", "boundary", "frame fwd fp32 / bf16 (ms)", "peak RSS fp32 / bf16 (MiB)", "RSS before frame (MiB)"],
+        [[n, next((r["boundary"] for r in (by.get((n, "fp32")), by.get((n, "bf16"))) if r and "boundary" in r),
+                  "–"),
+          f"{cell(by.get((n, 'fp32')), 'forward_ms', '.1f')} / {cell(by.get((n, 'bf16')), 'forward_ms', '.1f')}",
+          f"{cell(by.get((n, 'fp32')), 'peak_rss_mib', '.0f')} / {cell(by.get((n, 'bf16')), 'peak_rss_mib', '.0f')}",
+          cell(by.get((n, "fp32")), "rss_before_mib", ".0f")] for n in sizes])
+    fits = "; ".join(f"{p}: time ~ N^{f['time']['exponent']:.2f}, peak RSS ~ N^{f['peak_rss']['exponent']:.2f}"
+                     for p, f in result["fits"].items()) or "too few sizes for a fit"
+    native = "" if result["bf16_native"] else " (no native bf16 on this CPU: the bf16 column ran in fp32)"
+    return (f"{table}\n\ngrowth (power-law fit): {fits}; frames above {result['chunk_queries']} fluid particles "
+            f"run chunked (bench.chunk_queries){native}")
 
 
 def run(cfg) -> Path:
@@ -249,4 +374,9 @@ def run(cfg) -> Path:
             rows.append(row)
             tr.log_metrics({f"frame_forward_ms_{k}": v for k, v in row["frame_forward_ms"].items()}, step=n)
             tr.log_metrics({f"search_ms_{k}": v for k, v in row["search_ms"].items()}, step=n)
-        return write_results(out, "ops", {**machine(), "rows": rows}, markdown(rows), tr)
+        result, table = {**machine(), "rows": rows}, markdown(rows)
+        if b.scale_sizes:
+            print(f"bench ops: scale table at {list(b.scale_sizes)} fluid particles ...", flush=True)
+            result["scale"] = scale(b.scale_sizes, b.scale_repeats, b.warmup, b.chunk_queries)
+            table = f"{table}\n\n{scale_markdown(result['scale'])}"
+        return write_results(out, "ops", result, table, tr)

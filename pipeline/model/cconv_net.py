@@ -2,10 +2,14 @@
 
 One neighbour search and one geometry per point-set pair per step: the four fluid
 convolutions share the fluid->fluid geometry, the boundary convolution has its own.
+With model.chunk_queries > 0 each layer instead searches and maps per chunk of fluid
+particles (ChunkedGeometry): a frame's pairs never all exist at once, for a frame too
+large to hold them, at the cost of redoing the search and geometry in every fluid layer.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -20,10 +24,57 @@ def conv_options(shape: ModelConfig) -> dict:
     return {f.name: getattr(shape, f.name) for f in fields(ConvOptions)}
 
 
+class NeighborCounts(NamedTuple):
+    counts: torch.Tensor  # [M] int64, what a step reports of a chunked search (Neighbors.counts)
+
+
+@dataclass
+class ChunkedGeometry:
+    """inp -> out geometry made afresh for each chunk of `chunk` output points whenever a layer runs. Each
+    chunk's pairs refer to the input points its rows use (`used`, ascending), so a layer computes on those
+    alone; rows, pairs and their order are the whole-frame search's, hence the same outputs."""
+
+    inp: torch.Tensor
+    out: torch.Tensor
+    extent: float
+    options: ConvOptions
+    backend: str
+    chunk: int
+    _counts: list = field(default_factory=list)
+
+    def chunks(self):
+        """Yields (start, end, used input indices, Geometry of out[start:end] on inp[used])."""
+        n, record = self.out.shape[0], not self._counts
+        for s in range(0, max(n, 1), self.chunk):
+            e = min(n, s + self.chunk)
+            nb = radius_search(self.inp, self.out[s:e], 0.5 * self.extent, ignore_query_point=True,
+                               backend=self.backend)
+            if record:
+                self._counts.append(nb.counts)
+            used, local = torch.unique(nb.index, sorted=True, return_inverse=True)
+            nb = Neighbors(nb.row_splits, local.reshape(-1), nb.sqdist)
+            yield s, e, used, cconv_geometry(self.inp[used], self.out[s:e], self.extent, nb, self.options,
+                                             self.backend)
+
+    @property
+    def neighbors(self) -> NeighborCounts:
+        if not self._counts:
+            for _ in self.chunks():
+                pass
+        return NeighborCounts(torch.cat(self._counts))
+
+
 @dataclass
 class StepGeometry:
-    fluid: Geometry  # fluid -> fluid, query particle excluded
-    boundary: Geometry  # boundary -> fluid
+    fluid: Geometry | ChunkedGeometry  # fluid -> fluid, query particle excluded
+    boundary: Geometry | ChunkedGeometry  # boundary -> fluid
+
+
+def convolve(layer, feats, inp, out, geometry: Geometry | ChunkedGeometry) -> torch.Tensor:
+    """layer(feats, inp, out, geometry=...), chunk by chunk of output points for a ChunkedGeometry."""
+    if not isinstance(geometry, ChunkedGeometry):
+        return layer(feats, inp, out, geometry=geometry)
+    return torch.cat([layer(feats[used], inp[used], out[s:e], geometry=g) for s, e, used, g in geometry.chunks()])
 
 
 def xavier_linear(cin: int, cout: int) -> nn.Linear:
@@ -47,7 +98,7 @@ class CConvNet(nn.Module):
         c0, c1, c2, c3 = shape.channels
         fluid_in = 5 if shape.use_viscosity else 4
         conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=shape.extent, backend=backend,
-                                                                 **conv_options(shape)))
+                                                                 precision=shape.precision, **conv_options(shape)))
         self.conv0_obstacle = conv(3, c0)
         self.conv0_fluid = conv(fluid_in, c0)
         self.dense0_fluid = xavier_linear(fluid_in, c0)
@@ -63,6 +114,10 @@ class CConvNet(nn.Module):
 
     def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
         opts = self.options
+        if 0 < self.shape.chunk_queries < pos.shape[0]:  # a frame that fits in one chunk runs whole
+            def chunked(inp):
+                return ChunkedGeometry(inp, pos, self.shape.extent, opts, self.backend, self.shape.chunk_queries)
+            return StepGeometry(chunked(pos), chunked(box))
         nb_fluid, nb_box = self.neighbor_search(pos, box)
         return StepGeometry(cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend),
                             cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
@@ -75,15 +130,15 @@ class CConvNet(nn.Module):
                 raise ValueError("this network takes viscosity as an input feature: pass viscosity=")
             feats.append(torch.as_tensor(viscosity, dtype=pos.dtype, device=pos.device).expand(pos.shape[0], 1))
         f = torch.cat(feats, dim=1)
-        h0 = torch.cat([self.conv0_obstacle(box_normals, box, pos, geometry=g.boundary),
-                        self.conv0_fluid(f, pos, pos, geometry=g.fluid),
+        h0 = torch.cat([convolve(self.conv0_obstacle, box_normals, box, pos, g.boundary),
+                        convolve(self.conv0_fluid, f, pos, pos, g.fluid),
                         self.dense0_fluid(f)], dim=1)
         a0 = torch.relu(h0)
-        h1 = self.conv1(a0, pos, pos, geometry=g.fluid) + self.dense1(a0)
+        h1 = convolve(self.conv1, a0, pos, pos, g.fluid) + self.dense1(a0)
         a1 = torch.relu(h1)
-        h2 = self.conv2(a1, pos, pos, geometry=g.fluid) + self.dense2(a1)
+        h2 = convolve(self.conv2, a1, pos, pos, g.fluid) + self.dense2(a1)
         if h2.shape == h1.shape:
             h2 = h2 + h1
         a2 = torch.relu(h2)
-        h3 = self.conv3(a2, pos, pos, geometry=g.fluid) + self.dense3(a2)
+        h3 = convolve(self.conv3, a2, pos, pos, g.fluid) + self.dense3(a2)
         return h3 / 128

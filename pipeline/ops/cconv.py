@@ -3,9 +3,14 @@
 CPU tensors run the compiled kernels (torch.ops.lfcc.*); tensors on any other device
 run the vectorised pure-PyTorch implementation (torch_impl) until kernels for that
 device exist, with a one-time warning. `backend="torch"` forces the latter.
+
+precision="bf16" (inference) runs the convolutions' GEMMs on bf16 operands with fp32
+accumulation (csrc/cconv/cconv.h); where the CPU has no native bf16 (oneDNN's check) it falls
+back to fp32 with a one-time warning, since emulated bf16 is slower than fp32.
 """
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -16,6 +21,27 @@ from pipeline.ops import _ext, torch_impl
 from pipeline.ops.options import ConvOptions, Geometry, Neighbors
 
 _warned_devices: set[str] = set()
+PRECISIONS = ("fp32", "bf16")
+_warned_bf16: list[bool] = []  # one warning per process
+
+
+@functools.cache
+def bf16_supported() -> bool:
+    """Whether this CPU has native bf16 GEMMs (AVX512-BF16 or AMX) that oneDNN uses."""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def effective_precision(precision: str, device: torch.device) -> str:
+    """The precision a CPU apply runs at: bf16 only where the CPU has it natively (else fp32, warned once)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be fp32 or bf16; got {precision!r}")
+    if precision == "bf16" and device.type == "cpu" and not bf16_supported():
+        if not _warned_bf16:
+            _warned_bf16.append(True)
+            warnings.warn("lfcc: this CPU has no native bf16 (AVX512-BF16/AMX); precision=bf16 runs in fp32",
+                          stacklevel=3)
+        return "fp32"
+    return precision
 
 
 def _use_compiled(t: torch.Tensor, backend: str) -> bool:
@@ -167,8 +193,13 @@ def cconv_geometry(inp_positions: torch.Tensor, out_positions: torch.Tensor, ext
 
 
 def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geometry,
-                backend: str = "auto") -> torch.Tensor:
-    """out[q] = sum over q's pairs and taps of weight * W[tap]^T f[neighbour]; filters [kz, ky, kx, Cin, Cout]."""
+                backend: str = "auto", precision: str = "fp32") -> torch.Tensor:
+    """out[q] = sum over q's pairs and taps of weight * W[tap]^T f[neighbour]; filters [kz, ky, kx, Cin, Cout].
+
+    precision: "fp32", or "bf16" for inference (float32 inputs; the GEMMs on bf16 operands, the output
+    float32; see csrc/cconv/cconv.h; fp32 with a one-time warning on a CPU without native bf16). A bf16
+    apply on the compiled kernels has no backward (a clear error if a gradient is asked for).
+    """
     if filters.dim() != 5:
         raise ValueError(f"filters must have shape [kz, ky, kx, Cin, Cout], got {list(filters.shape)}")
     if inp_features.dim() != 2 or inp_features.shape[1] != filters.shape[3]:
@@ -178,10 +209,13 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
     nbr = geometry.neighbors
     if nbr.index.numel() and int(nbr.index.max()) >= inp_features.shape[0]:
         raise ValueError("geometry refers to more input points than inp_features has")
+    bf16 = effective_precision(precision, filters.device) == "bf16"
+    if bf16 and filters.dtype != torch.float32:
+        raise TypeError(f"precision='bf16' takes float32 filters and features, got {filters.dtype}")
     if _use_compiled(filters, backend):
         return torch.ops.lfcc.cconv_apply(filters, inp_features, geometry.corner_index, geometry.corner_weight,
-                                          nbr.index, nbr.row_splits)
-    return torch_impl.cconv_apply(filters, inp_features, geometry)
+                                          nbr.index, nbr.row_splits, bf16)
+    return torch_impl.cconv_apply(filters, inp_features, geometry, bf16)
 
 
 class ContinuousConv(nn.Module):
@@ -197,6 +231,7 @@ class ContinuousConv(nn.Module):
         ignore_query_points: leave each output point out of its own neighbours when searching here.
         backend: "auto", "compiled" or "torch".
         init_scale: the kernel is initialised uniformly in [-init_scale, init_scale].
+        precision: "fp32" or "bf16" (inference; see cconv_apply); an attribute, not part of the weights.
 
     forward(inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
         inp_features: Tensor of shape (N, Cin); inp_positions: (N, 3); out_positions: (M, 3), one float dtype.
@@ -212,8 +247,12 @@ class ContinuousConv(nn.Module):
                  extent: float | None = None, interpolation: str = ConvOptions.interpolation,
                  mapping: str = ConvOptions.mapping, align_corners: bool = ConvOptions.align_corners,
                  window: str = ConvOptions.window, normalize: bool = ConvOptions.normalize, bias: bool = True,
-                 ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05):
+                 ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05,
+                 precision: str = "fp32"):
         super().__init__()
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be fp32 or bf16; got {precision!r}")
+        self.precision = precision
         self.options = ConvOptions(kernel_size=tuple(kernel_size), interpolation=interpolation, mapping=mapping,
                                    align_corners=align_corners, window=window, normalize=normalize)
         self.in_channels, self.out_channels = in_channels, out_channels
@@ -234,7 +273,7 @@ class ContinuousConv(nn.Module):
                 if e.numel() > 1:
                     neighbors = restrict_to_radii(neighbors, 0.5 * e)
             geometry = cconv_geometry(inp_positions, out_positions, extents, neighbors, self.options, self.backend)
-        out = cconv_apply(self.kernel, inp_features, geometry, self.backend)
+        out = cconv_apply(self.kernel, inp_features, geometry, self.backend, self.precision)
         return out if self.bias is None else out + self.bias
 
     def extra_repr(self) -> str:

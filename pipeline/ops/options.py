@@ -11,6 +11,10 @@ MAPPINGS = ("ball_to_cube_volume_preserving", "ball_to_cube_radial", "identity")
 WINDOWS = ("poly6", "none")
 
 
+class Bf16BackwardError(RuntimeError):
+    """A gradient asked of a bf16 (inference-only) apply."""
+
+
 @dataclass(frozen=True)
 class ConvOptions:
     """How relative positions become filter taps (Open3D ContinuousConv semantics).

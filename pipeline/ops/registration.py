@@ -5,7 +5,7 @@ import math
 
 import torch
 
-from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
+from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS, Bf16BackwardError
 
 lib = torch.ops.lfcc
 
@@ -104,8 +104,11 @@ def _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neig
 
 
 @torch.library.register_fake("lfcc::cconv_apply")
-def _apply_fake(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits):
+def _apply_fake(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits,
+                bf16=False):
     _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
+    torch._check(not bf16 or filters.dtype == torch.float32,
+                 lambda: "bf16=True takes float32 filters, features and corner weights")
     return filters.new_empty((neighbors_row_splits.shape[0] - 1, filters.shape[4]))
 
 
@@ -146,7 +149,9 @@ torch.library.register_autograd("lfcc::cconv_geometry", _geometry_backward, setu
 
 
 def _apply_setup(ctx, inputs, output):
-    ctx.save_for_backward(*inputs)
+    *tensors, bf16 = inputs if len(inputs) == 7 else (*inputs, False)
+    ctx.save_for_backward(*tensors)
+    ctx.bf16 = bool(bf16)
 
 
 def _apply_backward(ctx, grad_out):
@@ -154,9 +159,12 @@ def _apply_backward(ctx, grad_out):
     need = ctx.needs_input_grad
     mask = [bool(need[0]), bool(need[1]), bool(need[3])]
     if not any(mask):
-        return (None,) * 6
+        return (None,) * 7
+    if ctx.bf16:  # inference-only: a gradient of rounded GEMMs is not what training should follow
+        raise Bf16BackwardError("lfcc::cconv_apply with bf16=True has no backward: train and take gradients in "
+                                "fp32 (model.precision=fp32); bf16 is for eval, rollout and sweeps")
     g_w, g_f, g_cw = lib.cconv_apply_backward(grad_out.contiguous(), filters, feats, cidx, cw, nbr, rs, mask)
-    return g_w, g_f, None, g_cw, None, None
+    return g_w, g_f, None, g_cw, None, None, None
 
 
 torch.library.register_autograd("lfcc::cconv_apply", _apply_backward, setup_context=_apply_setup)

@@ -157,7 +157,9 @@ def cconv_geometry(inp_positions, out_positions, extents, neighbors: Neighbors, 
     return cidx, cw
 
 
-def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geometry) -> torch.Tensor:
+def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geometry,
+                bf16: bool = False) -> torch.Tensor:
+    """bf16: the patch GEMMs on bf16 operands (fp32 patch, result widened back), on every layer."""
     kz, ky, kx, cin, cout = filters.shape
     taps = kz * ky * kx
     nbr = geometry.neighbors
@@ -177,5 +179,6 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
         contrib = geometry.corner_weight[p0:p1, :, None] * inp_features[nbr.index[p0:p1]][:, None, :]
         flat = row[:, None] * taps + geometry.corner_index[p0:p1].long()
         patch = inp_features.new_zeros((r1 - r0) * taps, cin).index_add(0, flat.reshape(-1), contrib.reshape(-1, cin))
-        outs.append(patch.view(r1 - r0, taps * cin) @ W)
+        patch = patch.view(r1 - r0, taps * cin)
+        outs.append((patch.bfloat16() @ W.bfloat16()).to(W.dtype) if bf16 else patch @ W)
     return torch.cat(outs) if outs else filters.new_zeros(0, cout)

@@ -17,18 +17,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.timing import machine
+from pipeline.timing import fit_power_law, machine
 from pipeline.groundtruth.jobs import run_worker
 from pipeline.scenes import boundary, containers, shapes
 from pipeline.scenes.spec import Body, SceneSpec
 
 IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-
-
-def fit_power_law(counts, times) -> dict:
-    """t = a N^b by least squares on log t = log a + b log N: {exponent: b, coefficient: a}."""
-    b, log_a = np.polyfit(np.log(np.asarray(counts, float)), np.log(np.asarray(times, float)), 1)
-    return {"exponent": float(b), "coefficient": float(math.exp(log_a))}
 
 
 def crossover(f: dict, g: dict) -> float | None:

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from pipeline.groundtruth import effect_costs
 from pipeline.timing import machine
-from pipeline.config import SolverConfig
+from pipeline.config import ModelConfig, SolverConfig
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.jobs import simulate
 from pipeline.train.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
@@ -167,6 +167,13 @@ def _nstep_rows(path: Path, keys: list[str]) -> list[dict]:
              **{k: float(r[k]) if r.get(k) not in (None, "") else None for k in keys}} for r in rows]
 
 
+def training_overrides(overrides: list[str]) -> list[str]:
+    """A learned point's overrides less how its model runs (model.precision, model.chunk_queries: eval's alone;
+    training refuses bf16), so a point such as [model.precision=bf16] trains the fp32 model it evaluates."""
+    runtime = tuple(f"model.{k}=" for k in ModelConfig.RUNTIME_KEYS)
+    return [o for o in overrides if not o.lstrip("+").startswith(runtime)]
+
+
 def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_store: Store, logs: Path) -> dict:
     """A model trained by `lfcc train` (or given by eval.checkpoint=...) and scored by `lfcc eval`."""
     sw = cfg.report.sweep
@@ -176,7 +183,8 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
     if given:
         checkpoint = given[0]
     else:
-        code = _lfcc(["train", *shared, *sw.train_overrides, *overrides, f"tracking.run_name={name}"],
+        code = _lfcc(["train", *shared, *sw.train_overrides, *training_overrides(overrides),
+                      f"tracking.run_name={name}"],
                      logs / f"{label}-train.log")
         if code != 0:
             return point | {"status": f"lfcc train exited {code} (log: {logs / f'{label}-train.log'})"}

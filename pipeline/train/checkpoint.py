@@ -99,12 +99,24 @@ class TrainedModel:
         self.title = self.title or self.label
 
 
-def trained_model(path: Path) -> TrainedModel:
-    """The network of a checkpoint, built from the model config it was trained with."""
+def runtime_settings(cfg) -> dict:
+    """The running config's model keys that say how to run a network, not what it learned
+    (ModelConfig.RUNTIME_KEYS: model.precision, model.chunk_queries); they override a checkpoint's."""
+    from pipeline.config import ModelConfig
+
+    model = cfg.get("model") if cfg is not None else None
+    return {} if model is None else {k: model[k] for k in ModelConfig.RUNTIME_KEYS if k in model}
+
+
+def trained_model(path: Path, runtime: dict | None = None) -> TrainedModel:
+    """The network of a checkpoint, built from the model config it was trained with, run as `runtime`
+    (runtime_settings) says."""
     state = load_checkpoint(path)
     if "config" not in state:
         raise CheckpointError(f"{path}: checkpoint lacks its training config")
     cfg = OmegaConf.create(state["config"])
+    for key, value in (runtime or {}).items():
+        cfg.model[key] = value
     net = build_model(cfg.model)
     load_weights(net, state["model"], path)
     net.eval()
@@ -113,11 +125,11 @@ def trained_model(path: Path) -> TrainedModel:
                         OmegaConf.to_container(cfg))
 
 
-def published_model(path: Path) -> TrainedModel:
+def published_model(path: Path, runtime: dict | None = None) -> TrainedModel:
     """The paper's network with the reference implementation's published weights (a DLF state_dict)."""
     from pipeline.config import ModelConfig
 
-    model_cfg = ModelConfig()
+    model_cfg = ModelConfig(**(runtime or {}))
     net = build_model(model_cfg)
     load_dlf_file(path, net)
     net.eval()
@@ -150,12 +162,14 @@ def resolve_checkpoint(cfg, ref: str | None) -> Path:
 
 
 def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
-    """(the model, where it came from) for any model reference: null, a path, runs:/ID or dlf:FILE."""
+    """(the model, where it came from) for any model reference: null, a path, runs:/ID or dlf:FILE; run with
+    cfg's model.precision and model.chunk_queries whatever the checkpoint stored."""
+    runtime = runtime_settings(cfg)
     if ref is not None and str(ref).startswith(DLF_PREFIX):
         path = Path(str(ref)[len(DLF_PREFIX):]).expanduser()
         if not path.is_file():
             raise CheckpointError(f"{ref}: no such weights file (dlf: takes the path of DeepLagrangianFluids' "
                                   f"published state_dict, e.g. dlf:pretrained_model_weights.pt)")
-        return published_model(path), str(path)
+        return published_model(path, runtime), str(path)
     path = resolve_checkpoint(cfg, None if ref is None else str(ref))
-    return trained_model(path), str(path)
+    return trained_model(path, runtime), str(path)

@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline.config import flatten
-from pipeline.errors import StageFailed, UserInputError
+from pipeline.errors import ConfigError, StageFailed, UserInputError
 from pipeline.evaluate.metrics import mean_distance_mm
 from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import window_steps
@@ -34,7 +34,8 @@ from pipeline.train.checkpoint import CheckpointError, load_checkpoint, load_wei
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
 # (train.num_workers and stage: keys that only checkpoints written before they were removed carry)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
-                  "train.num_workers", "train.resume", "tracking", "paths", "stage")
+                  "train.num_workers", "train.resume", "tracking", "paths", "stage",
+                  "model.precision", "model.chunk_queries")
 
 
 def lr_factor(iteration: int, total: int, schedule: str) -> float:
@@ -168,6 +169,9 @@ def train(cfg, run) -> Path:
     t = cfg.train
     rank, world = _distributed()
     device = torch_device(t.device)
+    if cfg.model.precision != "fp32":  # bf16 applies have no backward (csrc/cconv/cconv.h)
+        raise ConfigError(f"model.precision={cfg.model.precision} is for eval, rollout and sweeps: train with "
+                          "model.precision=fp32 (the default) and pass model.precision=bf16 to those")
     torch.manual_seed(t.seed)
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)
