@@ -225,8 +225,9 @@ at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) 
     std::vector<T> block(B * cin);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, rows = std::min(n, r0 + B) - r0;
-      std::memcpy(block.data(), feat + r0 * cin, sizeof(T) * rows * cin);
-      block_mm<T>(block.data(), rows, B, cin, Wp, G.narrow(0, r0, rows));
+      T* src = const_cast<T*>(feat + r0 * cin);  // block_mm writes only past `rows`: the tail's copy
+      if (rows < B) src = static_cast<T*>(std::memcpy(block.data(), src, sizeof(T) * rows * cin));
+      block_mm<T>(src, rows, B, cin, Wp, G.narrow(0, r0, rows));
     }
   });
   return G;

@@ -42,13 +42,30 @@ class ChunkedGeometry:
     chunk: int
     _counts: list = field(default_factory=list)
 
+    def near(self, queries: torch.Tensor) -> torch.Tensor:
+        """Indices (ascending) of the input points a chunk's search needs: those in the queries' bounding box
+        grown by the radius and a margin rounding cannot cross (a superset of their neighbours), so the search
+        does not grid every input point for every chunk. With them the points extreme on each axis: the
+        search's grid takes its origin and cell size from the points' box and orders a row by cell, then by
+        index, so the same box keeps every row's pairs in the whole frame's order (hence its bits)."""
+        n = self.inp.shape[0]
+        if queries.shape[0] == 0 or n == 0:
+            return torch.arange(n, device=self.inp.device)
+        r = 0.5 * self.extent * (1 + 1e-3)
+        lo, hi = queries.min(0).values - r, queries.max(0).values + r
+        inside = ((self.inp >= lo) & (self.inp <= hi)).all(1).nonzero().squeeze(1)
+        extremes = torch.cat([self.inp.argmin(0), self.inp.argmax(0)])
+        return torch.unique(torch.cat([inside, extremes]), sorted=True)
+
     def chunks(self):
         """Yields (start, end, used input indices, Geometry of out[start:end] on inp[used])."""
         n, record = self.out.shape[0], not self._counts
         for s in range(0, max(n, 1), self.chunk):
             e = min(n, s + self.chunk)
-            nb = radius_search(self.inp, self.out[s:e], 0.5 * self.extent, ignore_query_point=True,
+            near = self.near(self.out[s:e])
+            nb = radius_search(self.inp[near], self.out[s:e], 0.5 * self.extent, ignore_query_point=True,
                                backend=self.backend)
+            nb = Neighbors(nb.row_splits, near[nb.index], nb.sqdist)  # ascending within a row, as before
             if record:
                 self._counts.append(nb.counts)
             used, local = torch.unique(nb.index, sorted=True, return_inverse=True)
