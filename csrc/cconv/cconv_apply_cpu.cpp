@@ -70,21 +70,28 @@ int64_t rows_per_block(int64_t row_bytes) {
   return std::max<int64_t>(1, std::min<int64_t>(64, (int64_t(1) << 19) / std::max<int64_t>(row_bytes, 1)));
 }
 
+// The apply inputs the patch reads, as raw pointers taken once per block.
+template <typename T>
+struct PatchSource {
+  const int64_t *rs, *nbr;
+  const int32_t* cidx;
+  const T *cw, *feat;
+  int64_t cin, C;
+  explicit PatchSource(const ApplyInputs& in)
+      : rs(in.rs.data_ptr<int64_t>()), nbr(in.nbr.data_ptr<int64_t>()), cidx(in.cidx.data_ptr<int32_t>()),
+        cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C) {}
+};
+
 // row r of the im2col matrix, added into `row` (zeroed by the caller)
 template <typename T>
-inline void build_row(const ApplyInputs& in, int64_t r, T* __restrict__ row) {
-  const int64_t cin = in.cin, C = in.C;
-  const int64_t* rs = in.rs.data_ptr<int64_t>();
-  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
-  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
-  const T* cw = in.cw.data_ptr<T>();
-  const T* feat = in.feat.data_ptr<T>();
-  for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
-    const T* __restrict__ f = feat + nbr[p] * cin;
+inline void build_row(const PatchSource<T>& s, int64_t r, T* __restrict__ row) {
+  const int64_t cin = s.cin, C = s.C;
+  for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
+    const T* __restrict__ f = s.feat + s.nbr[p] * cin;
     for (int64_t c = 0; c < C; ++c) {
-      const T w = cw[p * C + c];
+      const T w = s.cw[p * C + c];
       if (w == T(0)) continue;
-      T* __restrict__ dst = row + int64_t(cidx[p * C + c]) * cin;
+      T* __restrict__ dst = row + int64_t(s.cidx[p * C + c]) * cin;
       for (int64_t k = 0; k < cin; ++k) dst[k] += w * f[k];
     }
   }
@@ -94,8 +101,9 @@ inline void build_row(const ApplyInputs& in, int64_t r, T* __restrict__ row) {
 template <typename T>
 void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch) {
   const int64_t KC = in.taps * in.cin;
+  const PatchSource<T> src(in);
   std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
-  for (int64_t r = r0; r < r1; ++r) build_row<T>(in, r, patch + (r - r0) * KC);
+  for (int64_t r = r0; r < r1; ++r) build_row<T>(src, r, patch + (r - r0) * KC);
 }
 
 // out_rows = patch[:rows] @ W with `patch` holding B rows (those past `rows` zeroed here). Every GEMM
@@ -119,6 +127,7 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
   const int64_t B = rows_per_block(KC * sizeof(c10::BFloat16));
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const auto W = in.W2d.to(at::kBFloat16);
+  const PatchSource<float> src(in);
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     std::vector<float> row(KC);
     std::vector<c10::BFloat16> patch(B * KC);
@@ -126,7 +135,7 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
       for (int64_t r = r0; r < r1; ++r) {
         std::fill(row.begin(), row.end(), 0.f);
-        build_row<float>(in, r, row.data());
+        build_row<float>(src, r, row.data());
         c10::BFloat16* dst = patch.data() + (r - r0) * KC;
         for (int64_t k = 0; k < KC; ++k) dst[k] = c10::BFloat16(row[k]);  // round to nearest even
       }
