@@ -47,7 +47,7 @@ def test_one_ops_row_times_every_layer_and_path():
     assert row["fluid"] == 40 and row["fluid_neighbors_mean"] > 0 and row["boundary_neighbors_mean"] > 0
     assert set(row["search_ms"]) == {"ours", "torch"}
     assert set(row["frame_forward_ms"]) == {"ours", "ours_bf16", "torch"}
-    assert set(row["gemm_floor_ms"]) == {"fp32", "bf16"} and all(v > 0 for v in row["gemm_floor_ms"].values())
+    assert set(row["gemm_floor_ms"]) == set(ops.precisions()) and all(v > 0 for v in row["gemm_floor_ms"].values())
     assert 0 <= row["bf16_max_diff_rel"] < 1e-2 and isinstance(row["bf16_native"], bool)
     assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads"}
     assert set(row["layers"]) == set(ops.LAYERS) and row["layers"]["conv1"]["shape"] == "96->64"
@@ -60,7 +60,8 @@ def test_one_ops_row_times_every_layer_and_path():
     floors = table.split("\n\n")[1].splitlines()[2]
     fwd, floor = row["frame_forward_ms"], row["gemm_floor_ms"]
     assert floors.startswith(f"| 40 | {fwd['ours']:.1f} / {fwd['ours_bf16']:.1f} | ")
-    assert floors.endswith(f"| {fwd['ours'] / floor['fp32']:.2f} / {fwd['ours_bf16'] / floor['bf16']:.2f} |")
+    bf16_over_floor = f"{fwd['ours_bf16'] / floor['bf16']:.2f}" if "bf16" in floor else "–"
+    assert floors.endswith(f"| {fwd['ours'] / floor['fp32']:.2f} / {bf16_over_floor} |")
     assert "| – |" in floors  # no Open3D: no bf16 ratio against it
     assert ops.ratio(row, "search_ms") is None  # no Open3D column: no ratio
 
@@ -78,6 +79,7 @@ def test_the_scale_table_fits_growth_per_precision(monkeypatch):
         return {"fluid": n, "boundary": n // 2, "precision": precision, "forward_ms": 2 * n ** 1.5,
                 "rss_before_mib": 50.0, "peak_rss_mib": 100 * n ** 0.5}
     monkeypatch.setattr(ops, "scale_row", fake_row)
+    monkeypatch.setattr(ops, "bf16_supported", lambda: True)
     result = ops.scale([1000, 4000, 16000], 1, 0, 2000)
     assert result["fits"]["fp32"]["time"]["exponent"] == pytest.approx(1.5)
     assert result["fits"]["fp32"]["peak_rss"]["exponent"] == pytest.approx(0.5)
@@ -85,6 +87,17 @@ def test_the_scale_table_fits_growth_per_precision(monkeypatch):
     table = ops.scale_markdown(result)
     assert f"| 4000 | 2000 | {2 * 4000 ** 1.5:.1f} / failed | {100 * 4000 ** 0.5:.0f} / failed | 50 |" in table
     assert "fp32: time ~ N^1.50, peak RSS ~ N^0.50" in table and "above 2000 fluid particles run chunked" in table
+
+
+def test_without_native_bf16_no_bf16_floor_or_scale_rows_are_timed(monkeypatch):
+    monkeypatch.setattr(ops, "bf16_supported", lambda: False)  # the bf16 network would be the fp32 fallback
+    asked = []
+    monkeypatch.setattr(ops, "scale_row", lambda n, p, *a: asked.append(p) or
+                        {"fluid": n, "boundary": 1, "precision": p, "forward_ms": 1.0 * n, "rss_before_mib": 1.0,
+                         "peak_rss_mib": 2.0})
+    assert ops.scale([100, 200], 1, 0, 0)["fits"].keys() == {"fp32"} and asked == ["fp32", "fp32"]
+    net = CConvNet()
+    assert set(ops.gemm_floor_ms(net, 20, lambda fn: 1.0)) == {"fp32"}
 
 
 def test_training_iteration_takes_an_adam_step_on_the_paper_loss():

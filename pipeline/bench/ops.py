@@ -143,10 +143,11 @@ def layer_inputs(net: CConvNet, pos, vel, box, normals) -> dict[str, tuple]:
 
 def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
     """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands,
-    in fp32 and in bf16 (what the apply op's blocks add up to, without building a patch), summed."""
+    in fp32 and in bf16 (what the apply op's blocks add up to, without building a patch), summed. No bf16
+    floor where the CPU has no native bf16: emulated GEMMs are ~30x slower than fp32 and floor nothing."""
     taps = math.prod(net.shape.kernel_size)
     floor = {}
-    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))[:len(precisions())]:
         total = 0.0
         for layer in LAYERS:
             conv = getattr(net, layer)
@@ -271,7 +272,10 @@ def markdown(rows: list[dict]) -> str:
 def floors(rows: list[dict]) -> str:
     """bf16 beside fp32, and both against the frame's GEMMs alone."""
     def over(a, b):
-        return f"{a / b:.2f}"
+        return "–" if b is None else f"{a / b:.2f}"
+
+    def ms(x):
+        return "–" if x is None else f"{x:.1f}"
 
     return tables.markdown(
         ["fluid", "frame fwd fp32 / bf16 (ms)", "bf16 native", "bf16 ratio vs O3D", "bf16 max diff / max dx",
@@ -279,9 +283,14 @@ def floors(rows: list[dict]) -> str:
         [[r["fluid"], f"{r['frame_forward_ms']['ours']:.1f} / {r['frame_forward_ms']['ours_bf16']:.1f}",
           "yes" if r["bf16_native"] else "no (ran fp32)",
           ratio3(ratio(r, "frame_forward_ms", "ours_bf16")), f"{r['bf16_max_diff_rel']:.1e}",
-          f"{r['gemm_floor_ms']['fp32']:.1f} / {r['gemm_floor_ms']['bf16']:.1f}",
+          f"{ms(r['gemm_floor_ms']['fp32'])} / {ms(r['gemm_floor_ms'].get('bf16'))}",
           f"{over(r['frame_forward_ms']['ours'], r['gemm_floor_ms']['fp32'])} / "
-          f"{over(r['frame_forward_ms']['ours_bf16'], r['gemm_floor_ms']['bf16'])}"] for r in rows])
+          f"{over(r['frame_forward_ms']['ours_bf16'], r['gemm_floor_ms'].get('bf16'))}"] for r in rows])
+
+
+def precisions() -> tuple[str, ...]:
+    """The precisions worth timing here: bf16 only where the CPU has it (else it is the fp32 fallback)."""
+    return ("fp32", "bf16") if bf16_supported() else ("fp32",)
 
 
 def ratio3(x):
@@ -333,9 +342,9 @@ def scale_row(n_fluid: int, precision: str, chunk_queries: int, repeats: int, wa
 
 def scale(sizes, repeats: int, warmup: int, chunk_queries: int) -> dict:
     """The scale rows (fluid x precision) and, per precision, power-law fits of time and peak RSS."""
-    rows = [scale_row(n, p, chunk_queries, repeats, warmup) for n in sizes for p in ("fp32", "bf16")]
+    rows = [scale_row(n, p, chunk_queries, repeats, warmup) for n in sizes for p in precisions()]
     fits = {}
-    for p in ("fp32", "bf16"):
+    for p in precisions():
         ok = [r for r in rows if r["precision"] == p and "error" not in r]
         if len({r["fluid"] for r in ok}) >= 2:
             fits[p] = {"time": fit_power_law([r["fluid"] for r in ok], [r["forward_ms"] for r in ok]),
