@@ -5,6 +5,7 @@ import shutil
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,6 +171,19 @@ def test_effects_on_and_off_reach_the_solver_and_run(tiny_data, tmp_path):
     assert material["Akinci et al. 2013"] == {"surfaceTension": 0.05} and "viscosity" not in material
     assert result["solver_parameters"] == {"surface_tension": {"surfaceTension": pytest.approx(0.05)},
                                            "drag": {"drag": pytest.approx(0.01)}}
+
+
+def test_a_job_folder_relative_to_the_working_directory_runs(tiny_data, tmp_path, monkeypatch):
+    """The solver resolves a relative scene file against its executable's folder: `lfcc bench` passes
+    lfcc-out/... relative to the cwd, which once made every scene a 'Cannot open file' crash."""
+    root, store = tiny_data
+    spec = SceneSpec.load(root / "scenes" / "demo" / f"{store.scenes()[0]}.json")
+    solver = json.loads((root / "groundtruth" / "demo" / spec.scene_id / "solver.json").read_text())
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "jobs" / "relative").mkdir(parents=True)
+    result = jobs.run_worker(Path("jobs") / "relative", spec, solver, "k", 300, SilentBar())
+    assert result["status"] == "ok", result.get("error")
+    assert np.load(tmp_path / "jobs" / "relative" / "positions.npy").shape[0] == spec.num_frames
 
 
 def test_the_dlf2020_preset_runs_what_it_asks_for_at_the_old_rest_density(tmp_path):

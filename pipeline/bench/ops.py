@@ -353,8 +353,8 @@ def scale(sizes, repeats: int, warmup: int, chunk_queries: int) -> dict:
 
 
 def scale_markdown(result: dict) -> str:
-    def cell(r, key, fmt):
-        return "failed" if r is None or "error" in r else format(r[key], fmt)
+    def cell(r, key, fmt):  # – : not run here (bf16 without native support)
+        return "–" if r is None else "failed" if "error" in r else format(r[key], fmt)
 
     by = {(r["fluid"], r["precision"]): r for r in result["rows"]}
     sizes = sorted({r["fluid"] for r in result["rows"]})

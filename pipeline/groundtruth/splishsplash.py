@@ -121,7 +121,7 @@ def scene_config(spec, solver_cfg, mesh_file: Path, n_particles: int) -> dict:
                       "maxIterations": solver_cfg.max_iterations, "maxIterationsV": solver_cfg.max_iterations_v,
                       "enableDivergenceSolver": True},
         },
-        "RigidBodies": [{"geometryFile": str(mesh_file), "translation": [0, 0, 0], "scale": [1, 1, 1],
+        "RigidBodies": [{"geometryFile": str(Path(mesh_file).resolve()), "translation": [0, 0, 0], "scale": [1, 1, 1],
                          "isDynamic": False, "isWall": True, "mapInvert": True, "mapThickness": 0.0,
                          "mapResolution": list(solver_cfg.map_resolution)}],
         "Materials": [fx.material(spec.effects, spec.density)],
@@ -165,7 +165,9 @@ class Simulation:
         self.sph = import_solver()
         self.base = self.sph.Exec.SimulatorBase()
         output_dir.mkdir(parents=True, exist_ok=True)
-        self.base.init(sceneFile=str(scene_file), useGui=False, useCache=False, outputDir=str(output_dir),
+        # absolute: the solver resolves a relative scene file against its executable's folder, not the cwd
+        self.base.init(sceneFile=str(scene_file.resolve()), useGui=False, useCache=False,
+                       outputDir=str(output_dir.resolve()),
                        initialPause=False, stopAt=stop_at)
         self.base.initSimulation()
         self.sim = self.sph.Simulation.getCurrent()
