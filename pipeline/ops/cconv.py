@@ -31,11 +31,15 @@ def bf16_supported() -> bool:
     return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
-def effective_precision(precision: str, device: torch.device) -> str:
-    """The precision a CPU apply runs at: bf16 only where the CPU has it natively (else fp32, warned once)."""
+def check_precision(precision: str) -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be fp32 or bf16; got {precision!r}")
-    if precision == "bf16" and device.type == "cpu" and not bf16_supported():
+    return precision
+
+
+def effective_precision(precision: str, device: torch.device) -> str:
+    """The precision a CPU apply runs at: bf16 only where the CPU has it natively (else fp32, warned once)."""
+    if check_precision(precision) == "bf16" and device.type == "cpu" and not bf16_supported():
         if not _warned_bf16:
             _warned_bf16.append(True)
             warnings.warn("lfcc: this CPU has no native bf16 (AVX512-BF16/AMX); precision=bf16 runs in fp32",
@@ -250,9 +254,7 @@ class ContinuousConv(nn.Module):
                  ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05,
                  precision: str = "fp32"):
         super().__init__()
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be fp32 or bf16; got {precision!r}")
-        self.precision = precision
+        self.precision = check_precision(precision)
         self.options = ConvOptions(kernel_size=tuple(kernel_size), interpolation=interpolation, mapping=mapping,
                                    align_corners=align_corners, window=window, normalize=normalize)
         self.in_channels, self.out_channels = in_channels, out_channels
