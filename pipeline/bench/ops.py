@@ -147,7 +147,8 @@ def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
     floor where the CPU has no native bf16: emulated GEMMs are ~30x slower than fp32 and floor nothing."""
     taps = math.prod(net.shape.kernel_size)
     floor = {}
-    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))[:len(precisions())]:
+    for name in precisions():
+        dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[name]
         total = 0.0
         for layer in LAYERS:
             conv = getattr(net, layer)
@@ -367,7 +368,7 @@ def scale_markdown(result: dict) -> str:
           cell(by.get((n, "fp32")), "rss_before_mib", ".0f")] for n in sizes])
     fits = "; ".join(f"{p}: time ~ N^{f['time']['exponent']:.2f}, peak RSS ~ N^{f['peak_rss']['exponent']:.2f}"
                      for p, f in result["fits"].items()) or "too few sizes for a fit"
-    native = "" if result["bf16_native"] else " (no native bf16 on this CPU: the bf16 column ran in fp32)"
+    native = "" if result["bf16_native"] else " (no native bf16 on this CPU: no bf16 rows, its fallback is fp32)"
     return (f"{table}\n\ngrowth (power-law fit): {fits}; frames above {result['chunk_queries']} fluid particles "
             f"run chunked (bench.chunk_queries){native}")
 
