@@ -9,7 +9,7 @@ from hydra import compose, initialize_config_dir
 from pipeline import config
 from pipeline.bench import ops, train
 from pipeline.model.cconv_net import CConvNet
-from pipeline.ops import ConvOptions, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import ConvOptions, cconv, cconv_apply, cconv_geometry, radius_search
 from pipeline.paths import CONF_DIR
 
 config.register()
@@ -42,13 +42,18 @@ def test_layer_inputs_are_what_the_forward_gives_each_convolution():
     assert not any(getattr(net, name)._forward_pre_hooks for name in ops.LAYERS)  # the hooks are gone afterwards
 
 
-def test_one_ops_row_times_every_layer_and_path():
+@pytest.mark.parametrize("native_bf16", [True, False])
+def test_one_ops_row_times_every_layer_and_path(monkeypatch, native_bf16):
+    # True: the bf16 kernels run (emulated where the CPU lacks bf16: same rounding); False: bf16 is the fallback
+    monkeypatch.setattr(ops, "bf16_supported", lambda: native_bf16)
+    monkeypatch.setattr(cconv, "bf16_supported", lambda: native_bf16)
     row = ops.bench_size(40, repeats=1, warmup=0, with_open3d=False, with_reference=True)
     assert row["fluid"] == 40 and row["fluid_neighbors_mean"] > 0 and row["boundary_neighbors_mean"] > 0
     assert set(row["search_ms"]) == {"ours", "torch"}
-    assert set(row["frame_forward_ms"]) == {"ours", "ours_bf16", "torch"}
+    assert set(row["frame_forward_ms"]) == {"ours", "torch"} | ({"ours_bf16"} if native_bf16 else set())
     assert set(row["gemm_floor_ms"]) == set(ops.precisions()) and all(v > 0 for v in row["gemm_floor_ms"].values())
-    assert 0 <= row["bf16_max_diff_rel"] < 1e-2 and isinstance(row["bf16_native"], bool)
+    assert row["bf16_native"] is native_bf16 and ("bf16_max_diff_rel" in row) is native_bf16
+    assert 0 <= row.get("bf16_max_diff_rel", 0) < 1e-2
     assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads"}
     assert set(row["layers"]) == set(ops.LAYERS) and row["layers"]["conv1"]["shape"] == "96->64"
     assert all(v > 0 for d in (row["search_ms"], row["frame_forward_ms"]) for v in d.values())
@@ -59,10 +64,12 @@ def test_one_ops_row_times_every_layer_and_path():
     assert table.count("| 40 | conv") == len(ops.LAYERS)
     floors = table.split("\n\n")[1].splitlines()[2]
     fwd, floor = row["frame_forward_ms"], row["gemm_floor_ms"]
-    assert floors.startswith(f"| 40 | {fwd['ours']:.1f} / {fwd['ours_bf16']:.1f} | ")
-    bf16_over_floor = f"{fwd['ours_bf16'] / floor['bf16']:.2f}" if "bf16" in floor else "–"
-    assert floors.endswith(f"| {fwd['ours'] / floor['fp32']:.2f} / {bf16_over_floor} |")
-    assert "| – |" in floors  # no Open3D: no bf16 ratio against it
+    if native_bf16:
+        assert floors.startswith(f"| 40 | {fwd['ours']:.1f} / {fwd['ours_bf16']:.1f} | yes | – | ")
+        assert floors.endswith(f"| {fwd['ours'] / floor['fp32']:.2f} / {fwd['ours_bf16'] / floor['bf16']:.2f} |")
+    else:
+        assert floors == (f"| 40 | {fwd['ours']:.1f} / – | no (not timed) | – | – | {floor['fp32']:.1f} / – | "
+                          f"{fwd['ours'] / floor['fp32']:.2f} / – |")
     assert ops.ratio(row, "search_ms") is None  # no Open3D column: no ratio
 
 

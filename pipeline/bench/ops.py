@@ -2,8 +2,8 @@
 implementation and, when installed, Open3D's ContinuousConv / FixedRadiusSearch, on
 identical inputs (NOTES §3 scene: jittered fluid lattice at 0.05 m, walls at the
 reference surface density, R = 0.1125 m, the paper's network and layer shapes).
-Beside each frame: the same network with model.precision=bf16, and the GEMM floor (the
-frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one forward frame per
+Beside each frame: the same network with model.precision=bf16 (where the CPU has native bf16), and
+the GEMM floor (the frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one forward frame per
 size and precision in a fresh process, its time and peak RSS, with power-law growth fits.
 """
 from __future__ import annotations
@@ -166,8 +166,6 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
     net = CConvNet()
     ref_net = CConvNet(backend="torch")
     ref_net.load_state_dict(net.state_dict())
-    bf16_net = CConvNet(ModelConfig(precision="bf16"))
-    bf16_net.load_state_dict(net.state_dict())
     o3d = open3d_network(net) if with_open3d else None
     R = 0.5 * net.shape.extent
     t = lambda fn: median_ms(fn, repeats, warmup)  # noqa: E731
@@ -228,11 +226,15 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
             model(p, v, box, normals).square().sum().backward()
         return run
 
-    row["frame_forward_ms"] = {"ours": t(frame_fwd(net)), "ours_bf16": t(frame_fwd(bf16_net))}
-    row["bf16_native"] = bf16_supported()  # False: the bf16 column ran in fp32 (the fallback)
-    with torch.no_grad():
-        dx, dx16 = net(pos, vel, box, normals), bf16_net(pos, vel, box, normals)
-    row["bf16_max_diff_rel"] = float((dx16 - dx).abs().max() / dx.abs().max())
+    row["frame_forward_ms"] = {"ours": t(frame_fwd(net))}
+    row["bf16_native"] = "bf16" in precisions()
+    if row["bf16_native"]:  # else the bf16 network is the fp32 fallback: timing it again would say nothing
+        bf16_net = CConvNet(ModelConfig(precision="bf16"))
+        bf16_net.load_state_dict(net.state_dict())
+        row["frame_forward_ms"]["ours_bf16"] = t(frame_fwd(bf16_net))
+        with torch.no_grad():
+            dx, dx16 = net(pos, vel, box, normals), bf16_net(pos, vel, box, normals)
+        row["bf16_max_diff_rel"] = float((dx16 - dx).abs().max() / dx.abs().max())
     row["gemm_floor_ms"] = gemm_floor_ms(net, n_fluid, t)
     row["frame_fwd_bwd_ms"] = {"ours": t(frame_fb(net, False)), "ours_with_position_grads": t(frame_fb(net, True))}
     if with_reference:
@@ -248,7 +250,7 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
 
 def ratio(row: dict, table: str, ours: str = "ours", other: str = "open3d"):
     d = row[table]
-    return d[ours] / d[other] if other in d else None
+    return d[ours] / d[other] if ours in d and other in d else None
 
 
 def markdown(rows: list[dict]) -> str:
@@ -273,20 +275,23 @@ def markdown(rows: list[dict]) -> str:
 def floors(rows: list[dict]) -> str:
     """bf16 beside fp32, and both against the frame's GEMMs alone."""
     def over(a, b):
-        return "–" if b is None else f"{a / b:.2f}"
+        return "–" if a is None or b is None else f"{a / b:.2f}"
 
     def ms(x):
         return "–" if x is None else f"{x:.1f}"
 
+    def row(r):
+        fwd, floor = r["frame_forward_ms"], r["gemm_floor_ms"]
+        bf16 = fwd.get("ours_bf16")
+        diff = r.get("bf16_max_diff_rel")
+        return [r["fluid"], f"{fwd['ours']:.1f} / {ms(bf16)}", "yes" if r["bf16_native"] else "no (not timed)",
+                ratio3(ratio(r, "frame_forward_ms", "ours_bf16")),
+                "–" if diff is None else f"{diff:.1e}", f"{ms(floor['fp32'])} / {ms(floor.get('bf16'))}",
+                f"{over(fwd['ours'], floor['fp32'])} / {over(bf16, floor.get('bf16'))}"]
+
     return tables.markdown(
         ["fluid", "frame fwd fp32 / bf16 (ms)", "bf16 native", "bf16 ratio vs O3D", "bf16 max diff / max dx",
-         "GEMM floor fp32 / bf16 (ms)", "frame / floor fp32 / bf16"],
-        [[r["fluid"], f"{r['frame_forward_ms']['ours']:.1f} / {r['frame_forward_ms']['ours_bf16']:.1f}",
-          "yes" if r["bf16_native"] else "no (ran fp32)",
-          ratio3(ratio(r, "frame_forward_ms", "ours_bf16")), f"{r['bf16_max_diff_rel']:.1e}",
-          f"{ms(r['gemm_floor_ms']['fp32'])} / {ms(r['gemm_floor_ms'].get('bf16'))}",
-          f"{over(r['frame_forward_ms']['ours'], r['gemm_floor_ms']['fp32'])} / "
-          f"{over(r['frame_forward_ms']['ours_bf16'], r['gemm_floor_ms'].get('bf16'))}"] for r in rows])
+         "GEMM floor fp32 / bf16 (ms)", "frame / floor fp32 / bf16"], [row(r) for r in rows])
 
 
 def precisions() -> tuple[str, ...]:
