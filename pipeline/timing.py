@@ -36,6 +36,23 @@ def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
     return statistics.median(timings_ms(fn, repeats, warmup, sync))
 
 
+def interleaved_medians_ms(fns: dict, repeats: int = 5, warmup: int = 1) -> dict[str, float]:
+    """Median wall time in ms of each of fns, timed in turns (one call of each per repeat, the order rotated):
+    on a shared machine whose speed drifts, the functions compared see the same drift, so their ratios hold
+    where medians taken one after the other would not."""
+    names = list(fns)
+    for name in names:
+        for _ in range(warmup):
+            fns[name]()
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for k in range(repeats):
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            t0 = time.perf_counter()
+            fns[name]()
+            times[name].append(1e3 * (time.perf_counter() - t0))
+    return {name: statistics.median(v) for name, v in times.items()}
+
+
 def fit_power_law(counts, times) -> dict:
     """t = a N^b by least squares on log t = log a + b log N: {exponent: b, coefficient: a}."""
     b, log_a = np.polyfit(np.log(np.asarray(counts, float)), np.log(np.asarray(times, float)), 1)

@@ -1,18 +1,34 @@
-"""`lfcc bench` pieces: the bench scene, the network's layer inputs, one row of ops timings, the training
-iteration, the data loader rows, the tables; and our network against the same network on Open3D's ops where Open3D is installed."""
+"""`lfcc bench` pieces: timing in turns, the bench scene, the network's layer inputs, one row of ops
+timings, the training iteration, the data loader rows, the tables; and our network against the same
+network on Open3D's ops where Open3D is installed."""
 import math
 
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from pipeline import config
+from pipeline import config, timing
 from pipeline.bench import ops, train
 from pipeline.model.cconv_net import CConvNet
 from pipeline.ops import ConvOptions, cconv, cconv_apply, cconv_geometry, radius_search
 from pipeline.paths import CONF_DIR
 
 config.register()
+
+
+def test_compared_functions_are_timed_in_turns_with_the_order_rotated(monkeypatch):
+    clock, calls = [0.0], []
+
+    def takes(name, seconds):  # advances a fake clock: the medians are known
+        def fn():
+            calls.append(name)
+            clock[0] += seconds
+        return fn
+
+    monkeypatch.setattr(timing.time, "perf_counter", lambda: clock[0])
+    medians = timing.interleaved_medians_ms({"a": takes("a", 0.002), "b": takes("b", 0.005)}, repeats=3, warmup=1)
+    assert medians == pytest.approx({"a": 2.0, "b": 5.0})
+    assert calls == ["a", "b", "a", "b", "b", "a", "a", "b"]  # warm-up, then one of each per repeat, rotated
 
 
 def test_bench_scene_is_a_fluid_lattice_between_walls_that_touch_it():

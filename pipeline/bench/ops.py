@@ -5,6 +5,7 @@ reference surface density, R = 0.1125 m, the paper's network and layer shapes).
 Beside each frame: the same network with model.precision=bf16 (where the CPU has native bf16), and
 the GEMM floor (the frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one forward frame per
 size and precision in a fresh process, its time and peak RSS, with power-law growth fits.
+What a ratio compares is timed in turns (timing.interleaved_medians_ms), so both sides see the same load.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from torch import nn
 
 import pipeline
 from pipeline import tables, tracking
-from pipeline.timing import fit_power_law, machine, median_ms, timings_ms, write_results
+from pipeline.timing import fit_power_law, interleaved_medians_ms, machine, median_ms, timings_ms, write_results
 from pipeline.config import ModelConfig
 from pipeline.model.cconv_net import CConvNet, StepGeometry
 from pipeline.ops import Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
@@ -164,8 +165,6 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
     torch.manual_seed(0)
     pos, vel, box, normals = bench_scene(n_fluid)
     net = CConvNet()
-    ref_net = CConvNet(backend="torch")
-    ref_net.load_state_dict(net.state_dict())
     o3d = open3d_network(net) if with_open3d else None
     R = 0.5 * net.shape.extent
     t = lambda fn: median_ms(fn, repeats, warmup)  # noqa: E731
@@ -173,45 +172,20 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
     row = {"fluid": n_fluid, "boundary": box.shape[0], "threads": torch.get_num_threads(),
            "fluid_neighbors_mean": nb.index.numel() / n_fluid,
            "boundary_neighbors_mean": radius_search(box, pos, R, True).index.numel() / n_fluid}
-    row["search_ms"] = {"ours": t(lambda: radius_search(pos, pos, R, True))}
+    # each comparison is timed in turns (interleaved_medians_ms): its ratios are what the bench reports
+    turns = lambda fns: interleaved_medians_ms(fns, repeats, warmup)  # noqa: E731
+    search = {"ours": lambda: radius_search(pos, pos, R, True)}
     if o3d:
-        row["search_ms"]["open3d"] = t(lambda: o3d.search(pos, pos, R))
+        search["open3d"] = lambda: o3d.search(pos, pos, R)
     if with_reference:
-        row["search_ms"]["torch"] = t(lambda: radius_search(pos, pos, R, True, backend="torch"))
+        search["torch"] = lambda: radius_search(pos, pos, R, True, backend="torch")
+    row["search_ms"] = turns(search)
     g = net.geometry(pos, box)
     row["geometry_ms"] = {"ours_fluid": t(lambda: cconv_geometry(pos, pos, net.shape.extent, g.fluid.neighbors,
                                                                 net.options))}
     inputs = layer_inputs(net, pos, vel, box, normals)
-    row["layers"] = {}
-    for name in LAYERS:
-        feats, inp, geo = inputs[name]
-        layer = getattr(net, name)
-        entry = {"shape": f"{layer.in_channels}->{layer.out_channels}"}
-
-        def ours_fwd():
-            with torch.no_grad():
-                cconv_apply(layer.kernel, feats, geo)
-
-        def ours_fb():
-            f = feats.detach().requires_grad_()
-            cconv_apply(layer.kernel, f, geo).sum().backward()
-
-        entry["ours_forward_ms"], entry["ours_fwd_bwd_ms"] = t(ours_fwd), t(ours_fb)
-        if with_reference:
-            def torch_fwd():
-                with torch.no_grad():
-                    cconv_apply(layer.kernel, feats, geo, backend="torch")
-            entry["torch_forward_ms"] = t(torch_fwd)
-        if o3d:
-            def o3d_fwd():
-                with torch.no_grad():
-                    getattr(o3d, name)(feats, inp, pos, neighbors=geo.neighbors)
-
-            def o3d_fb():
-                f = feats.detach().requires_grad_()
-                getattr(o3d, name)(f, inp, pos, neighbors=geo.neighbors).sum().backward()
-            entry["open3d_forward_ms"], entry["open3d_fwd_bwd_ms"] = t(o3d_fwd), t(o3d_fb)
-        row["layers"][name] = entry
+    row["layers"] = {name: layer_row(getattr(net, name), getattr(o3d, name) if o3d else None, *inputs[name], pos,
+                                     with_reference, turns) for name in LAYERS}
 
     def frame_fwd(model):
         def run():
@@ -226,26 +200,53 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
             model(p, v, box, normals).square().sum().backward()
         return run
 
-    row["frame_forward_ms"] = {"ours": t(frame_fwd(net))}
+    forward = {"ours": frame_fwd(net)}
     row["bf16_native"] = "bf16" in precisions()
     if row["bf16_native"]:  # else the bf16 network is the fp32 fallback: timing it again would say nothing
         bf16_net = CConvNet(ModelConfig(precision="bf16"))
         bf16_net.load_state_dict(net.state_dict())
-        row["frame_forward_ms"]["ours_bf16"] = t(frame_fwd(bf16_net))
+        forward["ours_bf16"] = frame_fwd(bf16_net)
         with torch.no_grad():
             dx, dx16 = net(pos, vel, box, normals), bf16_net(pos, vel, box, normals)
         row["bf16_max_diff_rel"] = float((dx16 - dx).abs().max() / dx.abs().max())
-    row["gemm_floor_ms"] = gemm_floor_ms(net, n_fluid, t)
-    row["frame_fwd_bwd_ms"] = {"ours": t(frame_fb(net, False)), "ours_with_position_grads": t(frame_fb(net, True))}
+    fwd_bwd = {"ours": frame_fb(net, False), "ours_with_position_grads": frame_fb(net, True)}
     if with_reference:
-        row["frame_forward_ms"]["torch"] = t(frame_fwd(ref_net))
+        ref_net = CConvNet(backend="torch")
+        ref_net.load_state_dict(net.state_dict())
+        forward["torch"] = frame_fwd(ref_net)
     if o3d:
-        row["frame_forward_ms"]["open3d"] = t(frame_fwd(o3d))
-        row["frame_fwd_bwd_ms"]["open3d"] = t(frame_fb(o3d, False))
+        forward["open3d"], fwd_bwd["open3d"] = frame_fwd(o3d), frame_fb(o3d, False)
         with torch.no_grad():
             row["max_abs_diff_vs_open3d"] = float((net(pos, vel, box, normals) - o3d(pos, vel, box, normals))
                                                   .abs().max())
+    row["frame_forward_ms"], row["frame_fwd_bwd_ms"] = turns(forward), turns(fwd_bwd)
+    row["gemm_floor_ms"] = gemm_floor_ms(net, n_fluid, t)
     return row
+
+
+def layer_row(layer, o3d_layer, feats, inp, geo, pos, with_reference: bool, turns) -> dict:
+    """One convolution's forward and forward+backward: ours, Open3D's (o3d_layer, None: not installed) and,
+    with_reference, the PyTorch path's forward, on the neighbour lists the network's forward gave it."""
+    def ours_fb():
+        f = feats.detach().requires_grad_()
+        cconv_apply(layer.kernel, f, geo).sum().backward()
+
+    def o3d_fb():
+        f = feats.detach().requires_grad_()
+        o3d_layer(f, inp, pos, neighbors=geo.neighbors).sum().backward()
+
+    forward = {"ours": lambda: cconv_apply(layer.kernel, feats, geo)}
+    if with_reference:
+        forward["torch"] = lambda: cconv_apply(layer.kernel, feats, geo, backend="torch")
+    fwd_bwd = {"ours": ours_fb}
+    if o3d_layer:
+        forward["open3d"] = lambda: o3d_layer(feats, inp, pos, neighbors=geo.neighbors)
+        fwd_bwd["open3d"] = o3d_fb
+    with torch.no_grad():
+        fwd = turns(forward)
+    return {"shape": f"{layer.in_channels}->{layer.out_channels}",
+            **{f"{k}_forward_ms": v for k, v in fwd.items()},
+            **{f"{k}_fwd_bwd_ms": v for k, v in turns(fwd_bwd).items()}}
 
 
 def ratio(row: dict, table: str, ours: str = "ours", other: str = "open3d"):
