@@ -2,10 +2,11 @@
 implementation and, when installed, Open3D's ContinuousConv / FixedRadiusSearch, on
 identical inputs (NOTES §3 scene: jittered fluid lattice at 0.05 m, walls at the
 reference surface density, R = 0.1125 m, the paper's network and layer shapes).
-Beside each frame: the same network with model.precision=bf16 (where the CPU has native bf16), and
-the GEMM floor (the frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one forward frame per
-size and precision in a fresh process, its time and peak RSS, with power-law growth fits.
-What a ratio compares is timed in turns (timing.interleaved_medians_ms), so both sides see the same load.
+Beside each frame: the same network with model.precision=bf16 (where the CPU has native bf16),
+and the GEMM floor (the frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one
+forward frame per size and precision in a fresh process, its time and peak RSS, with power-law
+growth fits. What a ratio compares is timed in turns (timing.interleaved_medians_ms), so both
+sides see the same load.
 """
 from __future__ import annotations
 
@@ -239,7 +240,7 @@ def layer_row(layer, o3d_layer, feats, inp, geo, pos, with_reference: bool, turn
     if with_reference:
         forward["torch"] = lambda: cconv_apply(layer.kernel, feats, geo, backend="torch")
     fwd_bwd = {"ours": ours_fb}
-    if o3d_layer:
+    if o3d_layer is not None:
         forward["open3d"] = lambda: o3d_layer(feats, inp, pos, neighbors=geo.neighbors)
         fwd_bwd["open3d"] = o3d_fb
     with torch.no_grad():
