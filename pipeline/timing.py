@@ -16,19 +16,30 @@ import torch
 from pipeline.paths import atomic_write_text
 
 
+def timings_in_turns_ms(fns: dict, repeats: int = 5, warmup: int = 1, sync=None) -> dict[str, list[float]]:
+    """Wall times in ms of each of fns after `warmup` calls of each, timed in turns (one call of each per
+    repeat, the order rotated): on a shared machine whose speed drifts, the functions compared see the same
+    drift, so their ratios hold where timings taken one after the other would not. sync() (e.g. a CUDA
+    synchronize) brackets each call."""
+    sync = sync or (lambda: None)
+    names = list(fns)
+    for name in names:
+        for _ in range(warmup):
+            fns[name]()
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for k in range(repeats):
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            sync()
+            t0 = time.perf_counter()
+            fns[name]()
+            sync()
+            times[name].append(1e3 * (time.perf_counter() - t0))
+    return times
+
+
 def timings_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> list[float]:
     """Wall times of fn() in ms after `warmup` calls; sync() (e.g. a CUDA synchronize) brackets each call."""
-    sync = sync or (lambda: None)
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        sync()
-        t0 = time.perf_counter()
-        fn()
-        sync()
-        times.append(1e3 * (time.perf_counter() - t0))
-    return times
+    return timings_in_turns_ms({"fn": fn}, repeats, warmup, sync)["fn"]
 
 
 def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
@@ -37,20 +48,8 @@ def median_ms(fn, repeats: int = 5, warmup: int = 1, sync=None) -> float:
 
 
 def interleaved_medians_ms(fns: dict, repeats: int = 5, warmup: int = 1) -> dict[str, float]:
-    """Median wall time in ms of each of fns, timed in turns (one call of each per repeat, the order rotated):
-    on a shared machine whose speed drifts, the functions compared see the same drift, so their ratios hold
-    where medians taken one after the other would not."""
-    names = list(fns)
-    for name in names:
-        for _ in range(warmup):
-            fns[name]()
-    times: dict[str, list[float]] = {name: [] for name in names}
-    for k in range(repeats):
-        for name in names[k % len(names):] + names[:k % len(names)]:
-            t0 = time.perf_counter()
-            fns[name]()
-            times[name].append(1e3 * (time.perf_counter() - t0))
-    return {name: statistics.median(v) for name, v in times.items()}
+    """Median of each function's timings_in_turns_ms."""
+    return {name: statistics.median(v) for name, v in timings_in_turns_ms(fns, repeats, warmup).items()}
 
 
 def fit_power_law(counts, times) -> dict:
