@@ -1,6 +1,7 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
 import dataclasses
 import itertools
+import platform
 import sys
 
 import pytest
@@ -113,6 +114,49 @@ def test_gradients_match_autograd_through_reference():
         grads.append([inp.grad, out.grad, Wr.grad, fr.grad])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+
+
+def apply_and_grads(filters, feats, geo):
+    """cconv_apply's output and the gradients of its weighted sum for filters, features and corner weights."""
+    W, f, cw = (t.detach().clone().requires_grad_() for t in (filters, feats, geo.corner_weight))
+    y = cconv_apply(W, f, geo._replace(corner_weight=cw))
+    (y * torch.linspace(-1, 1, y.numel(), dtype=y.dtype).view_as(y)).sum().backward()
+    return [y.detach(), W.grad, f.grad, cw.grad]
+
+
+# float32 layers whose Cout and taps*Cin are multiples of 16 run on csrc/cconv/panel_gemm.h's tiles where the
+# CPU has AVX2; n_out 7 and 101 leave partial 6-row tiles and a partial last block (30 rows at Cin 64)
+@pytest.mark.parametrize("cin, cout", [(8, 16), (64, 64), (96, 32), (5, 16), (64, 24)])
+@pytest.mark.parametrize("n_out", [7, 101])
+def test_float32_apply_and_its_gradients_match_float64(cin, cout, n_out):
+    g = torch.Generator().manual_seed(cin + n_out)
+    inp, out = torch.rand(300, 3, generator=g), torch.rand(n_out, 3, generator=g)
+    geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3))
+    filters = torch.randn(4, 4, 4, cin, cout, generator=g) * 0.1
+    feats = torch.randn(300, cin, generator=g)
+    geo64 = geo._replace(corner_weight=geo.corner_weight.double())
+    for ours, exact in zip(apply_and_grads(filters, feats, geo), apply_and_grads(filters.double(), feats.double(), geo64)):
+        assert ours.dtype == torch.float32
+        torch.testing.assert_close(ours.double(), exact, rtol=1e-4, atol=1e-4 * float(exact.abs().max()))
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="panel_gemm.h's tiles are AVX2 (x86-64) code")
+@pytest.mark.parametrize("m, k, n", [(1, 1, 16), (5, 3, 16), (6, 257, 48), (13, 600, 32), (101, 40, 64)])
+@pytest.mark.parametrize("transposed", [False, True], ids=["a", "a_t"])
+def test_panel_gemm_matches_float64_and_keeps_each_rows_bits(m, k, n, transposed):
+    """The kernel itself (lfcc::panel_mm): the AVX2 tiles and, where the CPU has AVX-512, those too."""
+    g = torch.Generator().manual_seed(m * k)
+    a = torch.randn(k, m, generator=g).t() if transposed else torch.randn(m, k, generator=g)
+    b, c = torch.randn(k, n, generator=g), torch.randn(m, n, generator=g)
+    exact = a.double() @ b.double()
+    tol = dict(rtol=1e-5, atol=1e-5 * float(exact.abs().max()))
+    torch.testing.assert_close(torch.ops.lfcc.panel_mm(a, b).double(), exact, **tol)
+    torch.testing.assert_close(torch.ops.lfcc.panel_mm(a, b, c).double(), exact + c.double(), **tol)
+    assert torch.equal(torch.ops.lfcc.panel_mm(a, b, c, avx512=False), torch.ops.lfcc.panel_mm(a, b, c))
+    head = max(1, m // 2)  # a row's bits do not depend on the rows beside it (the chunked network's identity)
+    assert torch.equal(torch.ops.lfcc.panel_mm(a[:head], b), torch.ops.lfcc.panel_mm(a, b)[:head])
+    with pytest.raises(RuntimeError, match="N % 16 == 0"):
+        torch.ops.lfcc.panel_mm(a, b[:, :15])
 
 
 # float32 extents where a window 1 - 4 |d|^2 (1/e)^2 with a rounded 1/e left ~1e-22 at |d| = R
@@ -311,6 +355,9 @@ def test_opcheck_passes_for_every_op():
                   torch.randn(12, 2, dtype=F64, requires_grad=True), cidx, cw.requires_grad_(), nb.index,
                   nb.row_splits)
     torch.library.opcheck(torch.ops.lfcc.cconv_apply.default, apply_args)
+    if platform.machine() == "x86_64":
+        torch.library.opcheck(torch.ops.lfcc.panel_mm.default, (torch.randn(7, 5), torch.randn(5, 16)),
+                              test_utils=("test_schema", "test_faketensor"))
     torch.library.opcheck(torch.ops.lfcc.radius_search.default, (inp, out, 0.4, True),
                           test_utils=("test_schema", "test_faketensor", "test_autograd_registration"))
 

@@ -6,15 +6,18 @@
 // parallel region). Backward: dPatch = gout @ W^T per block gives both the feature
 // gradient (scattered into per-thread buffers) and the corner-weight gradient
 // (dot products); the filter gradient is patch^T @ gout accumulated per thread.
+// In fp32 on an AVX2 or AVX-512 CPU these GEMMs, and the features-first one, run on
+// panel_gemm.h's register tiles (blocks of whole tiles; patch rows built by FMAs in registers
+// where Cin % 8 == 0); in float64 or elsewhere on at::mm (MKL).
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
 // pairs and taps of coef * G[nbr, tap, :]. The network's last layer (64 -> 3) is such a case.
 //
 // bf16 (inference only): each patch row is still built in fp32 (sums of many pairs), then
-// rounded to bf16 into a block of up to twice the fp32 one's rows (same bytes; AMX tiles
-// want >= 16 rows); W2d is rounded once per call; the GEMM runs on bf16 (oneDNN: AMX or
-// AVX512-BF16 where present) with fp32 accumulation and its [rows, Cout] result is widened
+// rounded to bf16 into a block of up to 16 MiB of rows; W2d is rounded once per call; the
+// block's GEMM runs on bf16 (oneDNN, multithreaded: AMX or AVX512-BF16 where present) with
+// fp32 accumulation and its [rows, Cout] result is widened
 // into the fp32 output. The features-first path stays fp32: its GEMM (K = Cin = 64, [Nin,
 // taps*Cout]) is small, and the layer it serves is the one that writes dx.
 #include <ATen/ATen.h>
@@ -23,9 +26,15 @@
 
 #include <algorithm>
 #include <cstring>
+#include <type_traits>
 #include <vector>
 
 #include "cconv.h"
+#include "panel_gemm.h"
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#include <immintrin.h>
+#endif
 
 namespace lfcc {
 namespace {
@@ -97,13 +106,69 @@ inline void build_row(const PatchSource<T>& s, int64_t r, T* __restrict__ row) {
   }
 }
 
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+template <int V>
+__attribute__((target("avx2,fma"))) void build_row_v(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
+  const int64_t cin = 8 * V, C = s.C;
+  for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
+    const float* __restrict__ f = s.feat + s.nbr[p] * cin;
+    if (p + 1 < s.rs[r + 1]) { const char* nf = reinterpret_cast<const char*>(s.feat + s.nbr[p + 1] * cin);
+      for (int l = 0; l < V / 2; ++l) _mm_prefetch(nf + 64 * l, _MM_HINT_T0); }
+    __m256 fk[V];
+#pragma GCC unroll 16
+    for (int v = 0; v < V; ++v) fk[v] = _mm256_loadu_ps(f + 8 * v);
+    for (int64_t c = 0; c < C; ++c) {
+      const __m256 w = _mm256_set1_ps(s.cw[p * C + c]);
+      float* dst = row + int64_t(s.cidx[p * C + c]) * cin;
+#pragma GCC unroll 16
+      for (int v = 0; v < V; ++v) _mm256_storeu_ps(dst + 8 * v, _mm256_fmadd_ps(w, fk[v], _mm256_loadu_ps(dst + 8 * v)));
+    }
+  }
+}
+void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
+  switch (s.cin) {
+    case 64: return build_row_v<8>(s, r, row);
+    case 96: return build_row_v<12>(s, r, row);
+    default: return build_row<float>(s, r, row);
+  }
+}
+#endif
+
+// One patch row; fast_rows: build_row_avx2 (float32, Cin % 8 == 0, an AVX2 CPU)
+template <typename T>
+inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row, bool fast_rows) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  if constexpr (std::is_same<T, float>::value)
+    if (fast_rows) return build_row_avx2(s, r, row);
+#endif
+  build_row<T>(s, r, row);
+}
+
 // patch rows [r0, r1) of the im2col matrix
 template <typename T>
-void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch) {
+void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch, bool fast_rows = false) {
   const int64_t KC = in.taps * in.cin;
   const PatchSource<T> src(in);
   std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
-  for (int64_t r = r0; r < r1; ++r) build_row<T>(src, r, patch + (r - r0) * KC);
+  for (int64_t r = r0; r < r1; ++r) build_row_on<T>(src, r, patch + (r - r0) * KC, fast_rows);
+}
+
+// y = x rounded to bf16 (to nearest even), 16 at a time where the CPU has AVX512-BF16 (which
+// flushes denormal inputs, |x| < 1.2e-38, to zero)
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+__attribute__((target("avx512f,avx512bf16"))) void round_to_bf16_avx512(const float* x, c10::BFloat16* y, int64_t n) {
+  int64_t k = 0;
+  for (; k + 16 <= n; k += 16)
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(y + k), reinterpret_cast<__m256i>(_mm512_cvtneps_pbh(_mm512_loadu_ps(x + k))));
+  for (; k < n; ++k) y[k] = c10::BFloat16(x[k]);
+}
+#endif
+void round_to_bf16(const float* x, c10::BFloat16* y, int64_t n) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  static const bool native = __builtin_cpu_supports("avx512bf16");
+  if (native) return round_to_bf16_avx512(x, y, n);
+#endif
+  for (int64_t k = 0; k < n; ++k) y[k] = c10::BFloat16(x[k]);
 }
 
 // out_rows = patch[:rows] @ W with `patch` holding B rows (those past `rows` zeroed here). Every GEMM
@@ -121,40 +186,61 @@ void block_mm(T* patch, int64_t rows, int64_t B, int64_t KC, const at::Tensor& W
   out_rows.copy_(at::mm(at::from_blob(patch, {B, KC}, opts), W).narrow(0, 0, rows));
 }
 
-// The forward's GEMMs in bf16 (see the top of this file); float32 inputs only.
+// The forward's GEMMs in bf16 (see the top of this file); float32 inputs only. A few large GEMMs,
+// each multithreaded by oneDNN over a block of up to 16 MiB of bf16 patch whose rows are built in
+// parallel: one single-threaded GEMM per L2-sized block, as fp32 runs them, reordered W for AMX on
+// every call and ran at ~5x the bf16 GEMM floor.
 void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
   const int64_t KC = in.taps * in.cin;
-  const int64_t B = rows_per_block(KC * sizeof(c10::BFloat16));
-  const int64_t nblocks = (in.num_out + B - 1) / B;
+  const int64_t B = std::min(in.num_out, std::max<int64_t>(64, (int64_t(1) << 24) / (KC * sizeof(c10::BFloat16))));
   const auto W = in.W2d.to(at::kBFloat16);
   const PatchSource<float> src(in);
-  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
-    std::vector<float> row(KC);
-    std::vector<c10::BFloat16> patch(B * KC);
-    for (int64_t blk = b; blk < e; ++blk) {
-      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      for (int64_t r = r0; r < r1; ++r) {
+  const bool fast_rows = panel_gemm_supported() && in.cin % 8 == 0;
+  auto patch = at::empty({B, KC}, W.options());
+  c10::BFloat16* P = patch.data_ptr<c10::BFloat16>();
+  for (int64_t r0 = 0; r0 < in.num_out; r0 += B) {
+    const int64_t rows = std::min(B, in.num_out - r0);
+    at::parallel_for(0, rows, 16, [&](int64_t b, int64_t e) {
+      std::vector<float> row(KC);
+      for (int64_t i = b; i < e; ++i) {
         std::fill(row.begin(), row.end(), 0.f);
-        build_row<float>(src, r, row.data());
-        c10::BFloat16* dst = patch.data() + (r - r0) * KC;
-        for (int64_t k = 0; k < KC; ++k) dst[k] = c10::BFloat16(row[k]);  // round to nearest even
+        build_row_on<float>(src, r0 + i, row.data(), fast_rows);
+        round_to_bf16(row.data(), P + i * KC, KC);
       }
-      block_mm(patch.data(), r1 - r0, B, KC, W, out.narrow(0, r0, r1 - r0));
-    }
-  });
+    });
+    out.narrow(0, r0, rows).copy_(at::mm(patch.narrow(0, 0, rows), W));
+  }
+}
+
+// Whether the fp32 GEMMs of a layer with n output columns run on panel_gemm.h's kernel.
+template <typename T>
+bool use_panels(int64_t n) {
+  return std::is_same<T, float>::value && panel_gemm_preferred(n);
+}
+
+// Rows per block for panel_gemm: rows_per_block rounded down to whole register tiles.
+int64_t panel_rows_per_block(int64_t row_bytes) {
+  const int64_t tile = panel_tile_rows();
+  return std::max(tile, rows_per_block(row_bytes) / tile * tile);
 }
 
 template <typename T>
 void apply_forward(const ApplyInputs& in, at::Tensor& out) {
   const int64_t KC = in.taps * in.cin;
-  const int64_t B = rows_per_block(KC * sizeof(T));
+  const bool panels = use_panels<T>(in.cout);
+  const int64_t B = panels ? panel_rows_per_block(KC * sizeof(T)) : rows_per_block(KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
+  const at::Tensor Wp = panels ? pack_panels(in.W2d) : at::Tensor();
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     std::vector<T> patch(B * KC);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      build_patch<T>(in, r0, r1, patch.data());
-      block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
+      build_patch<T>(in, r0, r1, patch.data(), panels && in.cin % 8 == 0);
+      if (panels)
+        panel_gemm(reinterpret_cast<const float*>(patch.data()), KC, 1, Wp.data_ptr<float>(), KC, in.cout,
+                   out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0, false);
+      else
+        block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
     }
   });
 }
@@ -163,9 +249,11 @@ template <typename T>
 void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, bool need_f, bool need_cw,
                     at::Tensor& gW, at::Tensor& gF, at::Tensor& gCW) {
   const int64_t KC = in.taps * in.cin, cin = in.cin, C = in.C;
-  const int64_t B = rows_per_block(KC * sizeof(T));
+  const bool panels = use_panels<T>(in.cout) && use_panels<T>(KC);
+  const int64_t B = panels ? panel_rows_per_block(KC * sizeof(T)) : rows_per_block(KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const int nthreads = std::max(1, at::get_num_threads());
+  const at::Tensor Wtp = panels && (need_f || need_cw) ? pack_panels(in.W2d.t()) : at::Tensor();
   const auto opts = in.W2d.options();
   // per-thread accumulators: blocks of rows share input points and filter taps
   at::Tensor gW_t = need_w ? at::zeros({nthreads, KC, in.cout}, opts) : at::Tensor();
@@ -179,18 +267,30 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     const int tid = at::get_thread_num();
     std::vector<T> buf(B * KC);
+    std::vector<float> gout_panels(panels ? B * in.cout : 0);
     T* gf = need_f ? gF_t.select(0, tid).data_ptr<T>() : nullptr;
     for (int64_t blk = b; blk < e; ++blk) {
-      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      auto bv = at::from_blob(buf.data(), {r1 - r0, KC}, opts);
-      auto gv = gout.narrow(0, r0, r1 - r0);
+      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B), rows = r1 - r0;
+      auto bv = at::from_blob(buf.data(), {rows, KC}, opts);
+      auto gv = gout.narrow(0, r0, rows);
       if (need_w) {
-        build_patch<T>(in, r0, r1, buf.data());
+        build_patch<T>(in, r0, r1, buf.data(), panels && cin % 8 == 0);
         auto gw = gW_t.select(0, tid);
-        at::addmm_out(gw, gw, bv.t(), gv);
+        if (panels) {  // gW += patch^T @ gout: A = the patch read transposed, K = the block's rows
+          const float* g = reinterpret_cast<const float*>(gv.data_ptr<T>());
+          pack_panels(g, in.cout, rows, in.cout, gout_panels.data());
+          panel_gemm(reinterpret_cast<const float*>(buf.data()), 1, KC, gout_panels.data(), rows, in.cout,
+                     reinterpret_cast<float*>(gw.data_ptr<T>()), in.cout, KC, true);
+        } else {
+          at::addmm_out(gw, gw, bv.t(), gv);
+        }
       }
       if (!(need_f || need_cw)) continue;
-      at::mm_out(bv, gv, in.W2d.t());  // dPatch
+      if (panels)  // dPatch = gout @ W^T
+        panel_gemm(reinterpret_cast<const float*>(gv.data_ptr<T>()), in.cout, 1, Wtp.data_ptr<float>(), in.cout,
+                   KC, reinterpret_cast<float*>(buf.data()), KC, rows, false);
+      else
+        at::mm_out(bv, gv, in.W2d.t());
       for (int64_t r = r0; r < r1; ++r) {
         const T* __restrict__ drow = buf.data() + (r - r0) * KC;
         for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
@@ -223,17 +323,26 @@ at::Tensor features_first_filters(const ApplyInputs& in) {
   return in.W2d.view({in.taps, in.cin, in.cout}).permute({1, 0, 2}).reshape({in.cin, in.taps * in.cout});
 }
 
-// G = feat @ Wp in single-threaded GEMMs of a fixed 64 rows (block_mm): a multithreaded mm splits the
-// rows by their count, giving a row bits that depend on how many input points the call has.
+// G = feat @ Wp in single-threaded GEMMs of a fixed 64 rows: a multithreaded mm splits the rows by
+// their count, and MKL's AVX-512 kernels round a row by its place in the block, either giving a row
+// bits that depend on which input points the call has. panel_gemm's rows do not; block_mm's tail
+// is padded to the 64 rows.
 template <typename T>
 at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) {
-  const int64_t n = in.feat.size(0), cin = in.cin, B = 64;
-  auto G = at::empty({n, Wp.size(1)}, Wp.options());
+  const int64_t n = in.feat.size(0), cin = in.cin, TC = Wp.size(1), B = 64;
+  auto G = at::empty({n, TC}, Wp.options());
   const T* feat = in.feat.data_ptr<T>();
+  const bool panels = use_panels<T>(TC);
+  const at::Tensor Wpp = panels ? pack_panels(Wp) : at::Tensor();
   at::parallel_for(0, (n + B - 1) / B, 1, [&](int64_t b, int64_t e) {
     std::vector<T> block(B * cin);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, rows = std::min(n, r0 + B) - r0;
+      if (panels) {
+        panel_gemm(reinterpret_cast<const float*>(feat + r0 * cin), cin, 1, Wpp.data_ptr<float>(), cin, TC,
+                   reinterpret_cast<float*>(G.data_ptr<T>()) + r0 * TC, TC, rows, false);
+        continue;
+      }
       T* src = const_cast<T*>(feat + r0 * cin);  // block_mm writes only past `rows`: the tail's copy
       if (rows < B) src = static_cast<T*>(std::memcpy(block.data(), src, sizeof(T) * rows * cin));
       block_mm<T>(src, rows, B, cin, Wp, G.narrow(0, r0, rows));

@@ -125,6 +125,14 @@ def _apply_backward_fake(grad_out, filters, inp_features, corner_index, corner_w
     )
 
 
+@torch.library.register_fake("lfcc::panel_mm")
+def _panel_mm_fake(a, b, c=None, avx512=True):
+    torch._check(a.dim() == 2 and b.dim() == 2 and a.shape[1] == b.shape[0], lambda: "panel_mm takes a [M, K], b [K, N]")
+    torch._check(a.dtype == torch.float32 and b.dtype == torch.float32, lambda: "panel_mm takes float32")
+    torch._check(b.shape[1] % 16 == 0, lambda: "panel_mm needs N % 16 == 0")
+    return a.new_empty((a.shape[0], b.shape[1]))
+
+
 _GEOMETRY_ARGS = ("kernel_size", "interpolation", "mapping", "align_corners", "window", "normalize")
 
 

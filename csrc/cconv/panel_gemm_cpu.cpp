@@ -1,0 +1,175 @@
+// AVX2 kernel of panel_gemm.h. Compiled for AVX2 + FMA by a function attribute, not a build
+// flag, so a portable build (LFCC_PORTABLE=1) keeps it and the op picks it at run time.
+#include "panel_gemm.h"
+
+#include <torch/library.h>
+
+#include <algorithm>
+#include <optional>
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#include <immintrin.h>
+#define LFCC_PANEL_GEMM 1
+#endif
+
+namespace lfcc {
+
+constexpr int64_t kPanel = 16;  // columns per panel: two 8-float registers
+constexpr int64_t kTileRows = 6;  // 6 x 2 accumulators + 2 B loads + 1 broadcast fit in 16 registers
+constexpr int64_t kTileRows512 = 12;  // 12 x 2 of 32 zmm registers
+constexpr int64_t kDepth = 256;  // k per pass: the tile's A rows (6 KiB) stay in L1 across the panels
+
+at::Tensor pack_panels(const at::Tensor& B) {
+  TORCH_CHECK(B.dim() == 2 && B.size(1) % kPanel == 0 && B.scalar_type() == at::kFloat,
+              "pack_panels takes float32 [K, N] with N % 16 == 0");
+  return B.reshape({B.size(0), B.size(1) / kPanel, kPanel}).permute({1, 0, 2}).contiguous();
+}
+
+void pack_panels(const float* B, int64_t ldb, int64_t K, int64_t N, float* panels) {
+  for (int64_t n = 0; n < N; n += kPanel)
+    for (int64_t k = 0; k < K; ++k) std::copy(B + k * ldb + n, B + k * ldb + n + kPanel, panels + n * K + k * kPanel);
+}
+
+#ifdef LFCC_PANEL_GEMM
+
+bool panel_gemm_supported() {
+  static const bool cpu = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return cpu;
+}
+
+bool panel_gemm_preferred(int64_t n) { return panel_gemm_supported() && n % kPanel == 0; }
+
+namespace {
+
+// One R x 16 tile (R <= 6) over k < depth (panel_stride unused: one panel). The accumulators are
+// named locals: GCC keeps an array of __m256 in memory, which halves the throughput.
+#define LFCC_ROWS6(X) X(0) X(1) X(2) X(3) X(4) X(5)
+#define LFCC_Y_ZERO(r) __m256 c##r##0 = _mm256_setzero_ps(), c##r##1 = _mm256_setzero_ps();
+#define LFCC_Y_LOAD(r) if (r < R) { c##r##0 = _mm256_loadu_ps(C + r * ldc); c##r##1 = _mm256_loadu_ps(C + r * ldc + 8); }
+#define LFCC_Y_FMA(r) if (r < R) { const __m256 a = _mm256_broadcast_ss(A + r * a_row + k * a_col); \
+    c##r##0 = _mm256_fmadd_ps(a, b0, c##r##0); c##r##1 = _mm256_fmadd_ps(a, b1, c##r##1); }
+#define LFCC_Y_STORE(r) if (r < R) { _mm256_storeu_ps(C + r * ldc, c##r##0); _mm256_storeu_ps(C + r * ldc + 8, c##r##1); }
+template <int R, int>
+__attribute__((target("avx2,fma"))) inline void tile(const float* A, int64_t a_row, int64_t a_col, const float* P,
+                                                       int64_t, int64_t depth, float* C, int64_t ldc, bool accumulate) {
+  LFCC_ROWS6(LFCC_Y_ZERO)
+  if (accumulate) { LFCC_ROWS6(LFCC_Y_LOAD) }
+  for (int64_t k = 0; k < depth; ++k) {
+    const __m256 b0 = _mm256_loadu_ps(P + k * kPanel), b1 = _mm256_loadu_ps(P + k * kPanel + 8);
+    LFCC_ROWS6(LFCC_Y_FMA)
+  }
+  LFCC_ROWS6(LFCC_Y_STORE)
+}
+
+// With AVX-512: one R x 32 tile (R <= 12) over two adjacent panels (NP = 2; the last one alone
+// where N % 32 == 16), each 16 columns one zmm register: 24 accumulators, 2 B loads and 1 broadcast
+// of the 32 registers. The same FMA chain per element as the AVX2 tile, so the same bits.
+#define LFCC_ROWS12(X) X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11)
+#define LFCC_Z_ZERO(r) __m512 c##r##0 = _mm512_setzero_ps(), c##r##1 = _mm512_setzero_ps();
+#define LFCC_Z_LOAD(r) if (r < R) { c##r##0 = _mm512_loadu_ps(C + r * ldc); \
+    if (NP == 2) c##r##1 = _mm512_loadu_ps(C + r * ldc + 16); }
+#define LFCC_Z_FMA(r) if (r < R) { const __m512 a = _mm512_set1_ps(A[r * a_row + k * a_col]); \
+    c##r##0 = _mm512_fmadd_ps(a, b0, c##r##0); if (NP == 2) c##r##1 = _mm512_fmadd_ps(a, b1, c##r##1); }
+#define LFCC_Z_STORE(r) if (r < R) { _mm512_storeu_ps(C + r * ldc, c##r##0); \
+    if (NP == 2) _mm512_storeu_ps(C + r * ldc + 16, c##r##1); }
+template <int R, int NP>
+__attribute__((target("avx512f"))) inline void tile512(const float* A, int64_t a_row, int64_t a_col,
+                                                        const float* P, int64_t panel_stride, int64_t depth,
+                                                        float* C, int64_t ldc, bool accumulate) {
+  LFCC_ROWS12(LFCC_Z_ZERO)
+  if (accumulate) { LFCC_ROWS12(LFCC_Z_LOAD) }
+  for (int64_t k = 0; k < depth; ++k) {
+    const __m512 b0 = _mm512_loadu_ps(P + k * kPanel);
+    const __m512 b1 = NP == 2 ? _mm512_loadu_ps(P + panel_stride + k * kPanel) : b0;
+    LFCC_ROWS12(LFCC_Z_FMA)
+  }
+  LFCC_ROWS12(LFCC_Z_STORE)
+}
+#undef LFCC_ROWS6
+#undef LFCC_Y_ZERO
+#undef LFCC_Y_LOAD
+#undef LFCC_Y_FMA
+#undef LFCC_Y_STORE
+#undef LFCC_ROWS12
+#undef LFCC_Z_ZERO
+#undef LFCC_Z_LOAD
+#undef LFCC_Z_FMA
+#undef LFCC_Z_STORE
+
+// A tile: rows x (panels * 16) of C from A's rows and `panels` panels panel_stride apart.
+using Tile = void (*)(const float*, int64_t, int64_t, const float*, int64_t, int64_t, float*, int64_t, bool);
+constexpr Tile kTiles[kTileRows + 1] = {nullptr, tile<1, 1>, tile<2, 1>, tile<3, 1>, tile<4, 1>, tile<5, 1>, tile<6, 1>};
+template <int NP>
+constexpr Tile kTiles512[kTileRows512 + 1] = {
+    nullptr, tile512<1, NP>, tile512<2, NP>, tile512<3, NP>, tile512<4, NP>, tile512<5, NP>, tile512<6, NP>,
+    tile512<7, NP>, tile512<8, NP>, tile512<9, NP>, tile512<10, NP>, tile512<11, NP>, tile512<12, NP>};
+
+bool has_avx512() {
+  static const bool cpu = __builtin_cpu_supports("avx512f");
+  return cpu;
+}
+
+// The tiles of one instruction set: up to `rows` x `panels` panels each; pick(r, np) the r x np one.
+struct Tiling {
+  int64_t rows, panels;
+  Tile (*pick)(int64_t r, int64_t np);
+};
+constexpr Tiling kAvx2{kTileRows, 1, [](int64_t r, int64_t) { return kTiles[r]; }};
+constexpr Tiling kAvx512{kTileRows512, 2, [](int64_t r, int64_t np) { return np == 2 ? kTiles512<2>[r] : kTiles512<1>[r]; }};
+
+}  // namespace
+
+int64_t panel_tile_rows() { return has_avx512() ? kTileRows512 : kTileRows; }
+
+void panel_gemm(const float* A, int64_t a_row, int64_t a_col, const float* panels, int64_t K, int64_t N,
+                float* C, int64_t ldc, int64_t M, bool accumulate, bool avx512) {
+  const Tiling& t = avx512 && has_avx512() ? kAvx512 : kAvx2;
+  for (int64_t k0 = 0; k0 < K; k0 += kDepth) {
+    const int64_t depth = std::min(kDepth, K - k0);
+    const bool acc = accumulate || k0 > 0;
+    for (int64_t m = 0; m < M; m += t.rows) {
+      const int64_t rows = std::min(t.rows, M - m);
+      const float* a = A + m * a_row + k0 * a_col;
+      for (int64_t n = 0; n < N; n += t.panels * kPanel) {
+        const int64_t np = std::min(t.panels, (N - n) / kPanel);
+        t.pick(rows, np)(a, a_row, a_col, panels + n * K + k0 * kPanel, K * kPanel, depth, C + m * ldc + n, ldc, acc);
+      }
+    }
+  }
+}
+
+#else
+
+bool panel_gemm_supported() { return false; }
+bool panel_gemm_preferred(int64_t) { return false; }
+int64_t panel_tile_rows() { return 1; }
+
+void panel_gemm(const float*, int64_t, int64_t, const float*, int64_t, int64_t, float*, int64_t, int64_t, bool, bool) {
+  TORCH_CHECK(false, "panel_gemm needs an x86-64 CPU with AVX2 (check panel_gemm_supported first)");
+}
+
+#endif
+
+namespace {
+
+at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::optional<at::Tensor>& c, bool avx512) {
+  TORCH_CHECK(panel_gemm_supported(), "lfcc::panel_mm needs an x86-64 CPU with AVX2 and FMA");
+  TORCH_CHECK(a.dim() == 2 && b.dim() == 2 && a.size(1) == b.size(0), "panel_mm takes a [M, K] and b [K, N], got ",
+              a.sizes(), " and ", b.sizes());
+  TORCH_CHECK(a.scalar_type() == at::kFloat && b.scalar_type() == at::kFloat, "panel_mm takes float32");
+  const int64_t M = a.size(0), K = a.size(1), N = b.size(1);
+  TORCH_CHECK(N % kPanel == 0, "panel_mm needs N % 16 == 0, got N = ", N);
+  auto out = c ? c->to(at::kFloat).contiguous().clone() : at::empty({M, N}, b.options());
+  TORCH_CHECK(out.sizes() == at::IntArrayRef({M, N}), "c must be [M, N] = [", M, ", ", N, "], got ", out.sizes());
+  if (M == 0 || N == 0) return out;
+  if (K == 0) return c ? out : out.zero_();
+  panel_gemm(a.data_ptr<float>(), a.stride(0), a.stride(1), pack_panels(b).data_ptr<float>(), K, N,
+             out.data_ptr<float>(), N, M, c.has_value(), avx512);
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(lfcc, CPU, m) { m.impl("panel_mm", &panel_mm_cpu); }
+
+}  // namespace lfcc
