@@ -6,8 +6,9 @@
 // per block of output rows, the block just built in cache), and MKL packs both operands on every
 // call. Measured (docs/performance.md): on an AMD EPYC (AVX2) MKL's single-threaded sgemm reaches
 // ~65 GFLOP/s on that shape, the AVX2 tiles ~85; on an Intel Xeon (AVX-512) the AVX2 tiles lose to
-// MKL (frame forward+backward 1.12-1.19x its time) and the AVX-512 tiles win (forward 0.86-0.89x,
-// forward+backward 0.92-0.95x). The op uses at::mm where the CPU lacks AVX2 or N % 16 != 0.
+// MKL (frame forward+backward 1.10-1.20x its time) and the AVX-512 tiles win or tie (forward
+// 0.83-0.99x, forward+backward 0.92-1.02x). The op uses at::mm where the CPU lacks AVX2 or
+// N % 16 != 0, and in float64.
 //
 // Rounding: each C[m, n] is one chain of fused multiply-adds over k = 0 .. K-1 in order
 // (resumed from C where accumulate), in both tile shapes, so a row's value depends only on that
