@@ -125,7 +125,7 @@ def apply_and_grads(filters, feats, geo):
 
 
 # float32 layers whose Cout and taps*Cin are multiples of 16 run on csrc/cconv/panel_gemm.h's tiles where the
-# CPU has AVX2; n_out 7 and 101 leave partial 6-row tiles and a partial last block (30 rows at Cin 64)
+# CPU has AVX2; n_out 7 and 101 leave partial register tiles and a partial last block
 @pytest.mark.parametrize("cin, cout", [(8, 16), (64, 64), (96, 32), (5, 16), (64, 24)])
 @pytest.mark.parametrize("n_out", [7, 101])
 def test_float32_apply_and_its_gradients_match_float64(cin, cout, n_out):

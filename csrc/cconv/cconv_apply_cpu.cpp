@@ -8,7 +8,7 @@
 // (dot products); the filter gradient is patch^T @ gout accumulated per thread.
 // In fp32 on an AVX2 or AVX-512 CPU these GEMMs, and the features-first one, run on
 // panel_gemm.h's register tiles (blocks of whole tiles; patch rows built by FMAs in registers
-// where Cin % 8 == 0); in float64 or elsewhere on at::mm (MKL).
+// where Cin is 64 or 96); in float64 or elsewhere on at::mm (MKL).
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
@@ -134,7 +134,8 @@ void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ 
 }
 #endif
 
-// One patch row; fast_rows: build_row_avx2 (float32, Cin % 8 == 0, an AVX2 CPU)
+// One patch row; fast_rows: build_row_avx2 (float32 on an AVX2 CPU; it keeps build_row for a Cin
+// other than 64 and 96)
 template <typename T>
 inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row, bool fast_rows) {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
@@ -195,7 +196,7 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
   const int64_t B = std::min(in.num_out, std::max<int64_t>(64, (int64_t(1) << 24) / (KC * sizeof(c10::BFloat16))));
   const auto W = in.W2d.to(at::kBFloat16);
   const PatchSource<float> src(in);
-  const bool fast_rows = panel_gemm_supported() && in.cin % 8 == 0;
+  const bool fast_rows = panel_gemm_supported();
   auto patch = at::empty({B, KC}, W.options());
   c10::BFloat16* P = patch.data_ptr<c10::BFloat16>();
   for (int64_t r0 = 0; r0 < in.num_out; r0 += B) {
@@ -218,8 +219,9 @@ bool use_panels(int64_t n) {
   return std::is_same<T, float>::value && panel_gemm_preferred(n);
 }
 
-// Rows per block for panel_gemm: rows_per_block rounded down to whole register tiles.
-int64_t panel_rows_per_block(int64_t row_bytes) {
+// Rows per block: rows_per_block, rounded down to whole register tiles for panel_gemm.
+int64_t block_rows(bool panels, int64_t row_bytes) {
+  if (!panels) return rows_per_block(row_bytes);
   const int64_t tile = panel_tile_rows();
   return std::max(tile, rows_per_block(row_bytes) / tile * tile);
 }
@@ -228,14 +230,14 @@ template <typename T>
 void apply_forward(const ApplyInputs& in, at::Tensor& out) {
   const int64_t KC = in.taps * in.cin;
   const bool panels = use_panels<T>(in.cout);
-  const int64_t B = panels ? panel_rows_per_block(KC * sizeof(T)) : rows_per_block(KC * sizeof(T));
+  const int64_t B = block_rows(panels, KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const at::Tensor Wp = panels ? pack_panels(in.W2d) : at::Tensor();
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     std::vector<T> patch(B * KC);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      build_patch<T>(in, r0, r1, patch.data(), panels && in.cin % 8 == 0);
+      build_patch<T>(in, r0, r1, patch.data(), panels);
       if (panels)
         panel_gemm(reinterpret_cast<const float*>(patch.data()), KC, 1, Wp.data_ptr<float>(), KC, in.cout,
                    out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0, false);
@@ -250,7 +252,7 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
                     at::Tensor& gW, at::Tensor& gF, at::Tensor& gCW) {
   const int64_t KC = in.taps * in.cin, cin = in.cin, C = in.C;
   const bool panels = use_panels<T>(in.cout) && use_panels<T>(KC);
-  const int64_t B = panels ? panel_rows_per_block(KC * sizeof(T)) : rows_per_block(KC * sizeof(T));
+  const int64_t B = block_rows(panels, KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const int nthreads = std::max(1, at::get_num_threads());
   const at::Tensor Wtp = panels && (need_f || need_cw) ? pack_panels(in.W2d.t()) : at::Tensor();
@@ -274,7 +276,7 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
       auto bv = at::from_blob(buf.data(), {rows, KC}, opts);
       auto gv = gout.narrow(0, r0, rows);
       if (need_w) {
-        build_patch<T>(in, r0, r1, buf.data(), panels && cin % 8 == 0);
+        build_patch<T>(in, r0, r1, buf.data(), panels);
         auto gw = gW_t.select(0, tid);
         if (panels) {  // gW += patch^T @ gout: A = the patch read transposed, K = the block's rows
           const float* g = reinterpret_cast<const float*>(gv.data_ptr<T>());

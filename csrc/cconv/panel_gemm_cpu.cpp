@@ -1,5 +1,6 @@
-// AVX2 kernel of panel_gemm.h. Compiled for AVX2 + FMA by a function attribute, not a build
-// flag, so a portable build (LFCC_PORTABLE=1) keeps it and the op picks it at run time.
+// The AVX2 and AVX-512 kernels of panel_gemm.h. Compiled for their instruction sets by function
+// attributes, not build flags, so a portable build (LFCC_PORTABLE=1) keeps them and the op picks
+// one at run time.
 #include "panel_gemm.h"
 
 #include <torch/library.h>
@@ -14,20 +15,23 @@
 
 namespace lfcc {
 
-constexpr int64_t kPanel = 16;  // columns per panel: two 8-float registers
+constexpr int64_t kPanel = 16;  // columns per panel: two ymm or one zmm register
 constexpr int64_t kTileRows = 6;  // 6 x 2 accumulators + 2 B loads + 1 broadcast fit in 16 registers
 constexpr int64_t kTileRows512 = 12;  // 12 x 2 of 32 zmm registers
-constexpr int64_t kDepth = 256;  // k per pass: the tile's A rows (6 KiB) stay in L1 across the panels
-
-at::Tensor pack_panels(const at::Tensor& B) {
-  TORCH_CHECK(B.dim() == 2 && B.size(1) % kPanel == 0 && B.scalar_type() == at::kFloat,
-              "pack_panels takes float32 [K, N] with N % 16 == 0");
-  return B.reshape({B.size(0), B.size(1) / kPanel, kPanel}).permute({1, 0, 2}).contiguous();
-}
+constexpr int64_t kDepth = 256;  // k per pass: the tile's A rows (6 or 12 KiB) stay in L1 across the panels
 
 void pack_panels(const float* B, int64_t ldb, int64_t K, int64_t N, float* panels) {
   for (int64_t n = 0; n < N; n += kPanel)
     for (int64_t k = 0; k < K; ++k) std::copy(B + k * ldb + n, B + k * ldb + n + kPanel, panels + n * K + k * kPanel);
+}
+
+at::Tensor pack_panels(const at::Tensor& B) {
+  TORCH_CHECK(B.dim() == 2 && B.size(1) % kPanel == 0 && B.scalar_type() == at::kFloat,
+              "pack_panels takes float32 [K, N] with N % 16 == 0");
+  const auto rows = B.contiguous();
+  auto panels = at::empty({B.size(1) / kPanel, B.size(0), kPanel}, B.options());
+  pack_panels(rows.data_ptr<float>(), B.size(1), B.size(0), B.size(1), panels.data_ptr<float>());
+  return panels;
 }
 
 #ifdef LFCC_PANEL_GEMM
@@ -159,8 +163,10 @@ at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::opt
   TORCH_CHECK(a.scalar_type() == at::kFloat && b.scalar_type() == at::kFloat, "panel_mm takes float32");
   const int64_t M = a.size(0), K = a.size(1), N = b.size(1);
   TORCH_CHECK(N % kPanel == 0, "panel_mm needs N % 16 == 0, got N = ", N);
-  auto out = c ? c->to(at::kFloat).contiguous().clone() : at::empty({M, N}, b.options());
-  TORCH_CHECK(out.sizes() == at::IntArrayRef({M, N}), "c must be [M, N] = [", M, ", ", N, "], got ", out.sizes());
+  TORCH_CHECK(!c || c->sizes() == at::IntArrayRef({M, N}), "c must be [M, N] = [", M, ", ", N, "], got ",
+              c->sizes());
+  auto out = at::empty({M, N}, b.options());
+  if (c) out.copy_(*c);
   if (M == 0 || N == 0) return out;
   if (K == 0) return c ? out : out.zero_();
   panel_gemm(a.data_ptr<float>(), a.stride(0), a.stride(1), pack_panels(b).data_ptr<float>(), K, N,
