@@ -1,7 +1,9 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
 import dataclasses
 import itertools
+import os
 import platform
+import subprocess
 import sys
 
 import pytest
@@ -157,6 +159,60 @@ def test_panel_gemm_matches_float64_and_keeps_each_rows_bits(m, k, n, transposed
     assert torch.equal(torch.ops.lfcc.panel_mm(a[:head], b), torch.ops.lfcc.panel_mm(a, b)[:head])
     with pytest.raises(RuntimeError, match="N % 16 == 0"):
         torch.ops.lfcc.panel_mm(a, b[:, :15])
+
+
+def hard_pairs_scene(seed=7):
+    """float32 queries with random neighbours and pairs on the volume-preserving map's singular sets (centre,
+    axes, |x| = |y|, 5/4 z^2 = x^2 + y^2, ties), on grid-cell boundaries and at the radius; per-query extents."""
+    g = torch.Generator().manual_seed(seed)
+    out = torch.rand(37, 3, generator=g)
+    special = torch.tensor(list(SINGULAR.values()) + [[0.25, 0.0, 0.0], [0.0, 0.0, 0.125], [0.5, 0.0, 0.0],
+                                                      [0.0, 0.3535534, 0.3535534], [0.125, 0.0, -0.25]])
+    inp = torch.cat([torch.rand(200, 3, generator=g), out[:1] + special, out[1:2] - special, out[2:3] + 2 * special])
+    extents = 1.0 + torch.rand(37, generator=g) * 0.2
+    extents[:3] = 1.0
+    return inp, out, extents
+
+
+def geometries_under_every_option(inp, out, extents):
+    """{options: (corner_weight, corner_index)} for the options geometry_avx2.h covers, float32."""
+    result = {}
+    for kernel, interpolation, align, window, normalize in itertools.product(
+            [(4, 4, 4), (3, 5, 2)], ["linear", "linear_border"], [True, False], ["poly6", "none"], [False, True]):
+        options = ConvOptions(kernel, interpolation, "ball_to_cube_volume_preserving", align, window, normalize)
+        geo = cconv_geometry(inp, out, extents, radius_search(inp, out, 0.5), options)
+        result[str(options)] = (geo.corner_weight, geo.corner_index)
+    return result
+
+
+def test_float32_geometry_matches_float64_and_the_scalar_kernels_bits(tmp_path):
+    """The float32 geometry runs eight pairs per AVX2 vector (csrc/cconv/geometry_avx2.h): the same bits as
+    the scalar kernel (ATEN_CPU_CAPABILITY=default, in a subprocess), a pair's bits whatever its lane, and
+    float64's values to float32 rounding."""
+    inp, out, extents = hard_pairs_scene()
+    ours = geometries_under_every_option(inp, out, extents)
+    script = ("import sys, torch; sys.path.insert(0, sys.argv[2]); import test_ops_cconv as t; "
+              "torch.save(t.geometries_under_every_option(*t.hard_pairs_scene()), sys.argv[1])")
+    env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
+    subprocess.run([sys.executable, "-c", script, str(tmp_path / "scalar.pt"), os.path.dirname(__file__)],
+                   env=env, check=True)
+    scalar = torch.load(tmp_path / "scalar.pt", weights_only=True)
+    assert scalar.keys() == ours.keys()
+    for key, (cw, cidx) in ours.items():
+        assert torch.equal(cw, scalar[key][0]) and torch.equal(cidx, scalar[key][1]), key
+    for skip in range(1, 9):  # the same queries from another start: every pair in another lane
+        part = geometries_under_every_option(inp, out[skip:], extents[skip:])
+        first = int(radius_search(inp, out, 0.5).row_splits[skip])
+        for key, (cw, cidx) in part.items():
+            assert torch.equal(cw, ours[key][0][first:]) and torch.equal(cidx, ours[key][1][first:]), (key, skip)
+    nb = radius_search(inp, out, 0.5)
+    for options in {ConvOptions(k, i, "ball_to_cube_volume_preserving", a, w, n) for k, i, a, w, n in
+                    itertools.product([(4, 4, 4)], ["linear", "linear_border"], [True, False], ["poly6"], [True])}:
+        dense = [torch.zeros(nb.index.numel(), 64, dtype=F64).scatter_add_(1, geo.corner_index.long(),
+                                                                            geo.corner_weight.double())
+                 for geo in (cconv_geometry(inp, out, extents, nb, options),
+                             cconv_geometry(inp.double(), out.double(), extents.double(), nb, options))]
+        torch.testing.assert_close(dense[0], dense[1], rtol=0, atol=2e-6)
 
 
 # float32 extents where a window 1 - 4 |d|^2 (1/e)^2 with a rounded 1/e left ~1e-22 at |d| = R

@@ -16,6 +16,8 @@
 //   a = clamp((1 - |d|^2 / R^2)^3, 0, 1) with R = extent / 2 for "poly6", else 1; |d|^2 is
 //   squared_norm (radius_search.h), R^2 = R * R in the positions' dtype: a = 0 exactly at |d| = R;
 //   psi_q = sum of a over row q if normalize (Open3D: unchanged where psi_q == 0), else 1.
+//   float32: the mapping's atan is atan_unit's polynomial (mapping.h); on an AVX2 CPU eight pairs run
+//   per vector (geometry_avx2.h) with the scalar kernel's bits.
 // lfcc::cconv_geometry_backward(grad_corner_weight, <the same inputs>)
 //   -> grad_inp_positions [Nin,3], grad_out_positions [Nq,3], grad_extents (extents' shape).
 //   Exact, through the mapping, the interpolation weights, the window and psi.

@@ -91,10 +91,11 @@ struct PatchSource {
         cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C) {}
 };
 
-// row r of the im2col matrix, added into `row` (zeroed by the caller)
-template <typename T>
+// row r of the im2col matrix, added into `row` (zeroed by the caller); Cin > 0: a compile-time
+// s.cin (the network's first layers have 3 and 4 channels), so its loop unrolls into registers
+template <typename T, int Cin = 0>
 inline void build_row(const PatchSource<T>& s, int64_t r, T* __restrict__ row) {
-  const int64_t cin = s.cin, C = s.C;
+  const int64_t cin = Cin > 0 ? Cin : s.cin, C = s.C;
   for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
     const T* __restrict__ f = s.feat + s.nbr[p] * cin;
     for (int64_t c = 0; c < C; ++c) {
@@ -129,6 +130,8 @@ void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ 
   switch (s.cin) {
     case 64: return build_row_v<8>(s, r, row);
     case 96: return build_row_v<12>(s, r, row);
+    case 3: return build_row<float, 3>(s, r, row);
+    case 4: return build_row<float, 4>(s, r, row);
     default: return build_row<float>(s, r, row);
   }
 }
@@ -142,7 +145,11 @@ inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row
   if constexpr (std::is_same<T, float>::value)
     if (fast_rows) return build_row_avx2(s, r, row);
 #endif
-  build_row<T>(s, r, row);
+  switch (s.cin) {
+    case 3: return build_row<T, 3>(s, r, row);
+    case 4: return build_row<T, 4>(s, r, row);
+    default: return build_row<T>(s, r, row);
+  }
 }
 
 // patch rows [r0, r1) of the im2col matrix
@@ -353,29 +360,38 @@ at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) 
   return G;
 }
 
-template <typename T>
-void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out) {
-  const int64_t TC = in.taps * in.cout, cout = in.cout, C = in.C;
-  const at::Tensor G = features_first_products<T>(in, features_first_filters(in));
-  const T* g = G.data_ptr<T>();
+// out[q] = sum over q's pairs p and taps c of cw * G[nbr[p], cidx, :] for rows [b, e); Cout > 0: a
+// compile-time in.cout (3 in the network's last layer), the sums kept in registers
+template <typename T, int Cout = 0>
+void gather_products(const ApplyInputs& in, const T* __restrict__ g, int64_t b, int64_t e, T* __restrict__ o) {
+  const int64_t cout = Cout > 0 ? Cout : in.cout, TC = in.taps * cout, C = in.C;
   const int64_t* rs = in.rs.data_ptr<int64_t>();
   const int64_t* nbr = in.nbr.data_ptr<int64_t>();
   const int32_t* cidx = in.cidx.data_ptr<int32_t>();
   const T* cw = in.cw.data_ptr<T>();
-  T* o = out.data_ptr<T>();
-  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
-    for (int64_t q = b; q < e; ++q) {
-      T* __restrict__ oq = o + q * cout;
-      std::fill(oq, oq + cout, T(0));
-      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
-        const T* gi = g + nbr[p] * TC;
-        for (int64_t c = 0; c < C; ++c) {
-          const T w = cw[p * C + c];
-          const T* __restrict__ src = gi + int64_t(cidx[p * C + c]) * cout;
-          for (int64_t k = 0; k < cout; ++k) oq[k] += w * src[k];
-        }
+  std::vector<T> sums(Cout > 0 ? 0 : cout);
+  T acc[Cout > 0 ? Cout : 1];
+  T* __restrict__ oq = Cout > 0 ? acc : sums.data();
+  for (int64_t q = b; q < e; ++q) {
+    std::fill(oq, oq + cout, T(0));
+    for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+      const T* gi = g + nbr[p] * TC;
+      for (int64_t c = 0; c < C; ++c) {
+        const T w = cw[p * C + c];
+        const T* __restrict__ src = gi + int64_t(cidx[p * C + c]) * cout;
+        for (int64_t k = 0; k < cout; ++k) oq[k] += w * src[k];
       }
     }
+    std::copy(oq, oq + cout, o + q * cout);
+  }
+}
+
+template <typename T>
+void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out) {
+  const at::Tensor G = features_first_products<T>(in, features_first_filters(in));
+  const auto gather = in.cout == 3 ? gather_products<T, 3> : gather_products<T>;
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    gather(in, G.data_ptr<T>(), b, e, out.data_ptr<T>());
   });
 }
 

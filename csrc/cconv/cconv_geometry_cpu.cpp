@@ -2,9 +2,14 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <atomic>
+#include <cstring>
+#include <type_traits>
 #include <vector>
 
 #include "cconv.h"
+#include "cpu_kernels.h"
+#include "geometry_avx2.h"
 
 namespace lfcc {
 
@@ -45,13 +50,26 @@ void check_neighbors(const at::Tensor& neighbors_index, const at::Tensor& neighb
   TORCH_CHECK(neighbors_index.is_contiguous() && neighbors_row_splits.is_contiguous(),
               "neighbour tensors must be contiguous");
   const int64_t* rs = neighbors_row_splits.data_ptr<int64_t>();
-  TORCH_CHECK(rs[0] == 0 && rs[num_out] == neighbors_index.size(0),
-              "neighbors_row_splits must start at 0 and end at len(neighbors_index)");
+  const int64_t P = neighbors_index.size(0);
+  TORCH_CHECK(rs[0] == 0 && rs[num_out] == P, "neighbors_row_splits must start at 0 and end at len(neighbors_index)");
+  // the kernels index input points with these: out-of-range values must not reach them. Checked in
+  // parallel (every op call checks its lists); the first bad entry is then found for the message.
+  const int64_t* idx = neighbors_index.data_ptr<int64_t>();
+  std::atomic<bool> bad{false};
+  at::parallel_for(0, num_out, 1 << 14, [&](int64_t b, int64_t e) {
+    bool any = false;
+    for (int64_t q = b; q < e; ++q) any |= rs[q] > rs[q + 1];
+    if (any) bad = true;
+  });
+  at::parallel_for(0, P, 1 << 14, [&](int64_t b, int64_t e) {
+    bool any = false;
+    for (int64_t p = b; p < e; ++p) any |= idx[p] < 0 || idx[p] >= num_inp;
+    if (any) bad = true;
+  });
+  if (!bad) return;
   for (int64_t q = 0; q < num_out; ++q)
     TORCH_CHECK(rs[q] <= rs[q + 1], "neighbors_row_splits must not decrease (row ", q, ")");
-  // the kernels index input points with these: out-of-range values must not reach them
-  const int64_t* idx = neighbors_index.data_ptr<int64_t>();
-  for (int64_t p = 0; p < neighbors_index.size(0); ++p)
+  for (int64_t p = 0; p < P; ++p)
     TORCH_CHECK(idx[p] >= 0 && idx[p] < num_inp, "neighbors_index[", p, "] = ", idx[p],
                 " is out of range for ", num_inp, " input points");
 }
@@ -81,8 +99,62 @@ GeometryInputs check_inputs(const at::Tensor& inp_positions, const at::Tensor& o
           neighbors_row_splits, nq, extents.numel() != 1};
 }
 
+// psi normalisation of rows [b, e) (pair_geometry's a of pair p at a[p - rs[b]])
+template <typename T>
+void normalize_rows(const int64_t* rs, int64_t b, int64_t e, const T* a, int C, T* w) {
+  for (int64_t q = b; q < e; ++q) {
+    T psi = T(0);
+    for (int64_t p = rs[q]; p < rs[q + 1]; ++p) psi += a[p - rs[b]];
+    if (psi == T(0)) continue;
+    const T inv = T(1) / psi;
+    for (int64_t k = rs[q] * C; k < rs[q + 1] * C; ++k) w[k] *= inv;
+  }
+}
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// geometry_forward<float> eight pairs at a time (geometry_avx2.h): the same bits, ~10x faster
+void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
+  const float* xi = in.inp.data_ptr<float>();
+  const float* xq = in.out.data_ptr<float>();
+  const float* ext = in.ext.data_ptr<float>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  int32_t* idx = cidx.data_ptr<int32_t>();
+  float* w = cw.data_ptr<float>();
+  at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
+    std::vector<float> a(rs[e] - rs[b]);
+    float d[3][8] = {}, ev[8] = {1, 1, 1, 1, 1, 1, 1, 1}, wg[8][8], ag[8];
+    int32_t ig[8][8];
+    int lanes = 0;
+    int64_t p0 = rs[b];  // the group's first pair: a row's pairs are consecutive
+    auto flush = [&] {
+      avx2::geometry8(o, d, ev, wg, ig, ag);
+      std::memcpy(a.data() + (p0 - rs[b]), ag, sizeof(float) * lanes);
+      std::memcpy(w + p0 * 8, wg, sizeof(float) * 8 * lanes);
+      std::memcpy(idx + p0 * 8, ig, sizeof(int32_t) * 8 * lanes);
+      p0 += lanes;
+      lanes = 0;
+    };
+    for (int64_t q = b; q < e; ++q) {
+      const float extent = ext[in.per_query_extent ? q : 0];
+      for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+        for (int j = 0; j < 3; ++j) d[j][lanes] = xi[nbr[p] * 3 + j] - xq[q * 3 + j];
+        ev[lanes] = extent;
+        if (++lanes == 8) flush();
+      }
+    }
+    if (lanes > 0) flush();
+    if (o.normalize) normalize_rows(rs, b, e, a.data(), 8, w);
+  });
+}
+#endif
+
 template <typename T>
 void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  if (std::is_same<T, float>::value && avx2_kernels() && geometry8_covers(o))
+    return geometry_forward_avx2(o, in, cidx, cw);
+#endif
   const T* xi = in.inp.data_ptr<T>();
   const T* xq = in.out.data_ptr<T>();
   const T* ext = in.ext.data_ptr<T>();
@@ -93,9 +165,9 @@ void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Te
   const int C = taps_per_point(o.interpolation);
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
     PairGeometry<T> g;
+    std::vector<T> a(rs[e] - rs[b]);
     for (int64_t q = b; q < e; ++q) {
       const T extent = ext[in.per_query_extent ? q : 0];
-      T psi = T(0);
       for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
         T d[3];
         for (int j = 0; j < 3; ++j) d[j] = xi[nbr[p] * 3 + j] - xq[q * 3 + j];
@@ -104,13 +176,10 @@ void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Te
           idx[p * C + c] = g.idx[c];
           w[p * C + c] = g.a * g.w[c];
         }
-        psi += g.a;
-      }
-      if (o.normalize && psi != T(0)) {
-        const T inv = T(1) / psi;
-        for (int64_t k = rs[q] * C; k < rs[q + 1] * C; ++k) w[k] *= inv;
+        a[p - rs[b]] = g.a;
       }
     }
+    if (o.normalize) normalize_rows(rs, b, e, a.data(), C, w);
   });
 }
 

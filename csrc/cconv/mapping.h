@@ -23,6 +23,20 @@ enum class Mapping { kBallToCubeVolumePreserving = 0, kBallToCubeRadial = 1, kId
 
 namespace detail {
 
+// atan(x) for |x| <= 1. In float32: Cephes' atanf (one reduction by pi/4, a degree-9 odd
+// polynomial, ~2e-7 relative error), whose every operation geometry_simd.h repeats lane by lane,
+// so the scalar and vector geometry give the same bits; in float64 std::atan.
+inline float atan_unit(float x) {
+  const float ax = std::abs(x);
+  const bool big = ax > 0.4142135623730950f;  // tan(pi/8)
+  const float xr = big ? (ax - 1.f) / (ax + 1.f) : ax;
+  const float z = xr * xr;
+  const float poly = (((8.05374449538e-2f * z - 1.38776856032e-1f) * z + 1.99777106478e-1f) * z -
+                      3.33329491539e-1f) * z * xr + xr;
+  return std::copysign((big ? 0.78539816339744830962f : 0.f) + poly, x);
+}
+inline double atan_unit(double x) { return std::atan(x); }
+
 template <typename T>
 inline void set_identity(T* J, T s) {
   for (int k = 0; k < 9; ++k) J[k] = T(0);
@@ -79,7 +93,7 @@ inline void square_branch(T X, T Y, bool swap, T* out, T* K) {
   const T rho = std::sqrt(rho2);
   const T sa = a >= T(0) ? T(1) : T(-1);
   const T t = std::copysign(rho, a);
-  const T theta = std::atan(b / a);
+  const T theta = atan_unit(b / a);
   const T k = T(4.0 / M_PI);
   const T va = t, vb = t * k * theta;
   out[swap ? 1 : 0] = va;

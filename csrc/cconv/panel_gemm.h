@@ -24,7 +24,7 @@
 
 namespace lfcc {
 
-// The CPU runs the kernel (AVX2 and FMA).
+// The CPU runs the kernel: avx2_kernels() (cpu_kernels.h).
 bool panel_gemm_supported();
 
 // The apply op's fp32 GEMMs with n output columns run on it: supported and n % 16 == 0.

@@ -8,6 +8,8 @@
 #include <algorithm>
 #include <optional>
 
+#include "cpu_kernels.h"
+
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #include <immintrin.h>
 #define LFCC_PANEL_GEMM 1
@@ -36,10 +38,7 @@ at::Tensor pack_panels(const at::Tensor& B) {
 
 #ifdef LFCC_PANEL_GEMM
 
-bool panel_gemm_supported() {
-  static const bool cpu = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  return cpu;
-}
+bool panel_gemm_supported() { return avx2_kernels(); }
 
 bool panel_gemm_preferred(int64_t n) { return panel_gemm_supported() && n % kPanel == 0; }
 
@@ -157,7 +156,7 @@ void panel_gemm(const float*, int64_t, int64_t, const float*, int64_t, int64_t, 
 namespace {
 
 at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::optional<at::Tensor>& c, bool avx512) {
-  TORCH_CHECK(panel_gemm_supported(), "lfcc::panel_mm needs an x86-64 CPU with AVX2 and FMA");
+  TORCH_CHECK(panel_gemm_supported(), "lfcc::panel_mm needs an x86-64 CPU with AVX2 and FMA (and ATEN_CPU_CAPABILITY other than default)");
   TORCH_CHECK(a.dim() == 2 && b.dim() == 2 && a.size(1) == b.size(0), "panel_mm takes a [M, K] and b [K, N], got ",
               a.sizes(), " and ", b.sizes());
   TORCH_CHECK(a.scalar_type() == at::kFloat && b.scalar_type() == at::kFloat, "panel_mm takes float32");
