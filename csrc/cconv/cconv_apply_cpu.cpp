@@ -152,13 +152,20 @@ inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row
   }
 }
 
-// patch rows [r0, r1) of the im2col matrix
+// patch rows [r0, r1) of the im2col matrix, ld floats apart
 template <typename T>
-void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, T* __restrict__ patch, bool fast_rows = false) {
-  const int64_t KC = in.taps * in.cin;
+void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, int64_t ld, T* __restrict__ patch,
+                 bool fast_rows = false) {
   const PatchSource<T> src(in);
-  std::memset(patch, 0, sizeof(T) * (r1 - r0) * KC);
-  for (int64_t r = r0; r < r1; ++r) build_row_on<T>(src, r, patch + (r - r0) * KC, fast_rows);
+  std::memset(patch, 0, sizeof(T) * (r1 - r0) * ld);
+  for (int64_t r = r0; r < r1; ++r) build_row_on<T>(src, r, patch + (r - r0) * ld, fast_rows);
+}
+
+// The row stride of a block of patch rows (row_length entries each) for panel_gemm: one cache line
+// more where a row is a multiple of 4 KiB, so a tile's rows do not share one set of the L1 cache
+// (taps * Cin = 64 * 96 or 64 * 64 floats are).
+int64_t patch_stride(bool panels, int64_t row_length) {
+  return panels && (row_length * 4) % 4096 == 0 ? row_length + 16 : row_length;
 }
 
 // y = x rounded to bf16 (to nearest even), 16 at a time where the CPU has AVX512-BF16 (which
@@ -240,13 +247,14 @@ void apply_forward(const ApplyInputs& in, at::Tensor& out) {
   const int64_t B = block_rows(panels, KC * sizeof(T));
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const at::Tensor Wp = panels ? pack_panels(in.W2d) : at::Tensor();
+  const int64_t ld = patch_stride(panels, KC);
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
-    std::vector<T> patch(B * KC);
+    std::vector<T> patch(B * ld);
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      build_patch<T>(in, r0, r1, patch.data(), panels);
+      build_patch<T>(in, r0, r1, ld, patch.data(), panels);
       if (panels)
-        panel_gemm(reinterpret_cast<const float*>(patch.data()), KC, 1, Wp.data_ptr<float>(), KC, in.cout,
+        panel_gemm(reinterpret_cast<const float*>(patch.data()), ld, 1, Wp.data_ptr<float>(), KC, in.cout,
                    out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0, false);
       else
         block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
@@ -263,6 +271,7 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const int nthreads = std::max(1, at::get_num_threads());
   const at::Tensor Wtp = panels && (need_f || need_cw) ? pack_panels(in.W2d.t()) : at::Tensor();
+  const int64_t ld = patch_stride(panels, KC);
   const auto opts = in.W2d.options();
   // per-thread accumulators: blocks of rows share input points and filter taps
   at::Tensor gW_t = need_w ? at::zeros({nthreads, KC, in.cout}, opts) : at::Tensor();
@@ -275,20 +284,20 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
   T* gcw = need_cw ? gCW.data_ptr<T>() : nullptr;
   at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
     const int tid = at::get_thread_num();
-    std::vector<T> buf(B * KC);
+    std::vector<T> buf(B * ld);
     std::vector<float> gout_panels(panels ? B * in.cout : 0);
     T* gf = need_f ? gF_t.select(0, tid).data_ptr<T>() : nullptr;
     for (int64_t blk = b; blk < e; ++blk) {
       const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B), rows = r1 - r0;
-      auto bv = at::from_blob(buf.data(), {rows, KC}, opts);
+      auto bv = at::from_blob(buf.data(), {rows, KC}, {ld, 1}, opts);
       auto gv = gout.narrow(0, r0, rows);
       if (need_w) {
-        build_patch<T>(in, r0, r1, buf.data(), panels);
+        build_patch<T>(in, r0, r1, ld, buf.data(), panels);
         auto gw = gW_t.select(0, tid);
         if (panels) {  // gW += patch^T @ gout: A = the patch read transposed, K = the block's rows
           const float* g = reinterpret_cast<const float*>(gv.data_ptr<T>());
           pack_panels(g, in.cout, rows, in.cout, gout_panels.data());
-          panel_gemm(reinterpret_cast<const float*>(buf.data()), 1, KC, gout_panels.data(), rows, in.cout,
+          panel_gemm(reinterpret_cast<const float*>(buf.data()), 1, ld, gout_panels.data(), rows, in.cout,
                      reinterpret_cast<float*>(gw.data_ptr<T>()), in.cout, KC, true);
         } else {
           at::addmm_out(gw, gw, bv.t(), gv);
@@ -297,11 +306,11 @@ void apply_backward(const ApplyInputs& in, const at::Tensor& gout, bool need_w, 
       if (!(need_f || need_cw)) continue;
       if (panels)  // dPatch = gout @ W^T
         panel_gemm(reinterpret_cast<const float*>(gv.data_ptr<T>()), in.cout, 1, Wtp.data_ptr<float>(), in.cout,
-                   KC, reinterpret_cast<float*>(buf.data()), KC, rows, false);
+                   KC, reinterpret_cast<float*>(buf.data()), ld, rows, false);
       else
         at::mm_out(bv, gv, in.W2d.t());
       for (int64_t r = r0; r < r1; ++r) {
-        const T* __restrict__ drow = buf.data() + (r - r0) * KC;
+        const T* __restrict__ drow = buf.data() + (r - r0) * ld;
         for (int64_t p = rs[r]; p < rs[r + 1]; ++p) {
           const int64_t i = nbr[p];
           const T* __restrict__ f = feat + i * cin;
