@@ -127,13 +127,17 @@ def apply_and_grads(filters, feats, geo):
 
 
 # float32 layers whose Cout and taps*Cin are multiples of 16 run on csrc/cconv/panel_gemm.h's tiles where the
-# CPU has AVX2; n_out 7 and 101 leave partial register tiles and a partial last block
-@pytest.mark.parametrize("cin, cout", [(8, 16), (64, 64), (96, 32), (5, 16), (64, 24)])
+# CPU has AVX2; n_out 7 and 101 leave partial register tiles and a partial last block; Cout 3 from 12 or 64
+# channels runs features first (its float32 gather in SSE), with 8 taps per pair or 1 (nearest)
+@pytest.mark.parametrize("cin, cout, interpolation", [(8, 16, "linear"), (64, 64, "linear"), (96, 32, "linear"),
+                                                      (5, 16, "linear"), (64, 24, "linear"), (64, 3, "linear"),
+                                                      (12, 3, "nearest")])
 @pytest.mark.parametrize("n_out", [7, 101])
-def test_float32_apply_and_its_gradients_match_float64(cin, cout, n_out):
+def test_float32_apply_and_its_gradients_match_float64(cin, cout, interpolation, n_out):
     g = torch.Generator().manual_seed(cin + n_out)
     inp, out = torch.rand(300, 3, generator=g), torch.rand(n_out, 3, generator=g)
-    geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3))
+    options = dataclasses.replace(ConvOptions(), interpolation=interpolation)
+    geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), options)
     filters = torch.randn(4, 4, 4, cin, cout, generator=g) * 0.1
     feats = torch.randn(300, cin, generator=g)
     geo64 = geo._replace(corner_weight=geo.corner_weight.double())

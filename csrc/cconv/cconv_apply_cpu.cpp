@@ -348,7 +348,8 @@ at::Tensor features_first_filters(const ApplyInputs& in) {
 template <typename T>
 at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) {
   const int64_t n = in.feat.size(0), cin = in.cin, TC = Wp.size(1), B = 64;
-  auto G = at::empty({n, TC}, Wp.options());
+  // 4 values of slack past the end: gather_products_sse reads a tap's 3 channels as 4
+  auto G = at::empty({n * TC + 4}, Wp.options()).narrow(0, 0, n * TC).view({n, TC});
   const T* feat = in.feat.data_ptr<T>();
   const bool panels = use_panels<T>(TC);
   const at::Tensor Wpp = panels ? pack_panels(Wp) : at::Tensor();
@@ -395,10 +396,43 @@ void gather_products(const ApplyInputs& in, const T* __restrict__ g, int64_t b, 
   }
 }
 
+#if defined(__x86_64__)
+// gather_products for float32 and Cout = 3 (the network's last layer): each tap one 4-wide SSE
+// load (G has slack past its end), one sum per tap slot c so the additions do not wait on each
+// other, the slots added once per row (another order than gather_products: float32 only)
+template <int C>
+void gather_products_sse(const ApplyInputs& in, const float* __restrict__ g, int64_t b, int64_t e,
+                         float* __restrict__ o) {
+  const int64_t TC = in.taps * 3;
+  const int64_t* rs = in.rs.data_ptr<int64_t>();
+  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
+  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
+  const float* cw = in.cw.data_ptr<float>();
+  for (int64_t q = b; q < e; ++q) {
+    __m128 acc[C];
+    for (int c = 0; c < C; ++c) acc[c] = _mm_setzero_ps();
+    for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
+      const float* gi = g + nbr[p] * TC;
+      for (int c = 0; c < C; ++c)
+        acc[c] = _mm_add_ps(acc[c], _mm_mul_ps(_mm_set1_ps(cw[p * C + c]), _mm_loadu_ps(gi + cidx[p * C + c] * 3)));
+    }
+    for (int width = C / 2; width > 0; width /= 2)
+      for (int c = 0; c < width; ++c) acc[c] = _mm_add_ps(acc[c], acc[c + width]);
+    alignas(16) float sum[4];
+    _mm_store_ps(sum, acc[0]);
+    std::copy(sum, sum + 3, o + q * 3);
+  }
+}
+#endif
+
 template <typename T>
 void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out) {
   const at::Tensor G = features_first_products<T>(in, features_first_filters(in));
-  const auto gather = in.cout == 3 ? gather_products<T, 3> : gather_products<T>;
+  auto gather = in.cout == 3 ? gather_products<T, 3> : gather_products<T>;
+#if defined(__x86_64__)
+  if constexpr (std::is_same<T, float>::value)
+    if (in.cout == 3) gather = in.C == 8 ? gather_products_sse<8> : gather_products_sse<1>;
+#endif
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
     gather(in, G.data_ptr<T>(), b, e, out.data_ptr<T>());
   });
