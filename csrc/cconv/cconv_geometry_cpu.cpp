@@ -111,16 +111,25 @@ void normalize_rows(const int64_t* rs, int64_t b, int64_t e, const T* a, int C, 
   }
 }
 
+// The forward's inputs and outputs, as raw pointers
+template <typename T>
+struct ForwardData {
+  const T *xi, *xq, *ext;
+  const int64_t *nbr, *rs;
+  int32_t* idx;
+  T* w;
+  ForwardData(const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw)
+      : xi(in.inp.data_ptr<T>()), xq(in.out.data_ptr<T>()), ext(in.ext.data_ptr<T>()),
+        nbr(in.nbr.data_ptr<int64_t>()), rs(in.rs.data_ptr<int64_t>()), idx(cidx.data_ptr<int32_t>()),
+        w(cw.data_ptr<T>()) {}
+};
+
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-// geometry_forward<float> eight pairs at a time (geometry_avx2.h): the same bits, ~10x faster
+// geometry_forward<float> eight pairs at a time (geometry_avx2.h), with the same bits
 void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
-  const float* xi = in.inp.data_ptr<float>();
-  const float* xq = in.out.data_ptr<float>();
-  const float* ext = in.ext.data_ptr<float>();
-  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
-  const int64_t* rs = in.rs.data_ptr<int64_t>();
-  int32_t* idx = cidx.data_ptr<int32_t>();
-  float* w = cw.data_ptr<float>();
+  const ForwardData<float> D(in, cidx, cw);
+  const float *xi = D.xi, *xq = D.xq, *ext = D.ext;
+  const int64_t *nbr = D.nbr, *rs = D.rs;
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
     std::vector<float> a(rs[e] - rs[b]);
     float d[3][8] = {}, ev[8] = {1, 1, 1, 1, 1, 1, 1, 1}, wg[8][8], ag[8];
@@ -130,8 +139,8 @@ void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, a
     auto flush = [&] {
       avx2::geometry8(o, d, ev, wg, ig, ag);
       std::memcpy(a.data() + (p0 - rs[b]), ag, sizeof(float) * lanes);
-      std::memcpy(w + p0 * 8, wg, sizeof(float) * 8 * lanes);
-      std::memcpy(idx + p0 * 8, ig, sizeof(int32_t) * 8 * lanes);
+      std::memcpy(D.w + p0 * 8, wg, sizeof(float) * 8 * lanes);
+      std::memcpy(D.idx + p0 * 8, ig, sizeof(int32_t) * 8 * lanes);
       p0 += lanes;
       lanes = 0;
     };
@@ -144,7 +153,7 @@ void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, a
       }
     }
     if (lanes > 0) flush();
-    if (o.normalize) normalize_rows(rs, b, e, a.data(), 8, w);
+    if (o.normalize) normalize_rows(rs, b, e, a.data(), 8, D.w);
   });
 }
 #endif
@@ -155,13 +164,11 @@ void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Te
   if (std::is_same<T, float>::value && avx2_kernels() && geometry8_covers(o))
     return geometry_forward_avx2(o, in, cidx, cw);
 #endif
-  const T* xi = in.inp.data_ptr<T>();
-  const T* xq = in.out.data_ptr<T>();
-  const T* ext = in.ext.data_ptr<T>();
-  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
-  const int64_t* rs = in.rs.data_ptr<int64_t>();
-  int32_t* idx = cidx.data_ptr<int32_t>();
-  T* w = cw.data_ptr<T>();
+  const ForwardData<T> D(in, cidx, cw);
+  const T *xi = D.xi, *xq = D.xq, *ext = D.ext;
+  const int64_t *nbr = D.nbr, *rs = D.rs;
+  int32_t* idx = D.idx;
+  T* w = D.w;
   const int C = taps_per_point(o.interpolation);
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
     PairGeometry<T> g;

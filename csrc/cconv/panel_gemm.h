@@ -15,7 +15,8 @@
 // row of A, not on M, on its place in the block or on the instruction set. The chunked network
 // relies on that: MKL's AVX-512 sgemm rounds a row by its place in the block.
 //
-// lfcc::panel_mm(a, b, c=None, avx512=True) -> c + a @ b exposes the kernel to the tests.
+// lfcc::panel_mm(a, b, c=None, avx512=True) -> c + a @ b exposes the kernel to the tests and to the
+// bench's GEMM floor (in parallel over blocks of rows).
 #pragma once
 
 #include <ATen/ATen.h>

@@ -3,6 +3,7 @@
 // one at run time.
 #include "panel_gemm.h"
 
+#include <ATen/Parallel.h>
 #include <torch/library.h>
 
 #include <algorithm>
@@ -168,8 +169,14 @@ at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::opt
   if (c) out.copy_(*c);
   if (M == 0 || N == 0) return out;
   if (K == 0) return c ? out : out.zero_();
-  panel_gemm(a.data_ptr<float>(), a.stride(0), a.stride(1), pack_panels(b).data_ptr<float>(), K, N,
-             out.data_ptr<float>(), N, M, c.has_value(), avx512);
+  // in parallel over whole register tiles of rows: a row's bits do not depend on the split
+  const at::Tensor panels = pack_panels(b);
+  const int64_t tile = panel_tile_rows();
+  at::parallel_for(0, (M + tile - 1) / tile, 1, [&](int64_t t0, int64_t t1) {
+    const int64_t m0 = t0 * tile, rows = std::min(M, t1 * tile) - m0;
+    panel_gemm(a.data_ptr<float>() + m0 * a.stride(0), a.stride(0), a.stride(1), panels.data_ptr<float>(), K, N,
+               out.data_ptr<float>() + m0 * N, N, rows, c.has_value(), avx512);
+  });
   return out;
 }
 

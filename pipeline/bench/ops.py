@@ -25,7 +25,7 @@ from pipeline import tables, tracking
 from pipeline.timing import fit_power_law, interleaved_medians_ms, machine, median_ms, timings_ms, write_results
 from pipeline.config import ModelConfig
 from pipeline.model.cconv_net import CConvNet, StepGeometry
-from pipeline.ops import Geometry, Neighbors, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import Geometry, Neighbors, _ext, cconv_apply, cconv_geometry, radius_search
 from pipeline.ops.cconv import bf16_supported
 
 SPACING = 0.05
@@ -143,10 +143,26 @@ def layer_inputs(net: CConvNet, pos, vel, box, normals) -> dict[str, tuple]:
     return inputs
 
 
+def panel_mm(a: torch.Tensor, b: torch.Tensor):
+    """a @ b on the apply op's fp32 register tiles (lfcc::panel_mm), a's rows one cache line apart more as the
+    op stores its patch rows, or None where the tiles do not run it (a CPU without AVX2, Cout % 16 != 0)."""
+    if a.dtype != torch.float32:
+        return None
+    _ext.load()
+    try:
+        torch.ops.lfcc.panel_mm(a[:1], b)
+    except RuntimeError:
+        return None
+    rows = torch.empty(a.shape[0], a.shape[1] + 16)[:, :a.shape[1]].copy_(a)
+    return lambda: torch.ops.lfcc.panel_mm(rows, b)
+
+
 def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
-    """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands,
-    in fp32 and in bf16 (what the apply op's blocks add up to, without building a patch), summed. No bf16
-    floor where the CPU has no native bf16: emulated GEMMs are ~30x slower than fp32 and floor nothing."""
+    """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands as
+    one large multithreaded call, in fp32 and in bf16 (what the apply op's blocks add up to, without building a
+    patch), summed. fp32: per layer the faster of torch.mm (MKL) and our register tiles, which the frame's
+    layers use; bf16: torch.mm (oneDNN). No bf16 floor where the CPU has no native bf16: emulated GEMMs are
+    ~30x slower than fp32 and floor nothing."""
     taps = math.prod(net.shape.kernel_size)
     floor = {}
     for name in precisions():
@@ -156,8 +172,9 @@ def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
             conv = getattr(net, layer)
             a = torch.randn(n_fluid, taps * conv.in_channels).to(dtype)
             b = torch.randn(taps * conv.in_channels, conv.out_channels).to(dtype)
-            total += t(lambda: torch.mm(a, b))
-            del a
+            kernels = [lambda: torch.mm(a, b), panel_mm(a, b)]
+            total += min(t(k) for k in kernels if k is not None)
+            del a, kernels
         floor[name] = total
     return floor
 
