@@ -8,11 +8,13 @@
 // (dot products); the filter gradient is patch^T @ gout accumulated per thread.
 // In fp32 on an AVX2 or AVX-512 CPU these GEMMs, and the features-first one, run on
 // panel_gemm.h's register tiles (blocks of whole tiles; patch rows built by FMAs in registers
-// where Cin is 64 or 96); in float64 or elsewhere on at::mm (MKL).
+// where Cin is 64 or 96, and padded by patch_stride against L1 set conflicts); in float64 or
+// elsewhere on at::mm (MKL).
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
-// pairs and taps of coef * G[nbr, tap, :]. The network's last layer (64 -> 3) is such a case.
+// pairs and taps of coef * G[nbr, tap, :]. The network's last layer (64 -> 3) is such a case
+// (its float32 gather in SSE on x86-64).
 //
 // bf16 (inference only): each patch row is still built in fp32 (sums of many pairs), then
 // rounded to bf16 into a block of up to 16 MiB of rows; W2d is rounded once per call; the
