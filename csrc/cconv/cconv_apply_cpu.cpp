@@ -81,7 +81,7 @@ int64_t rows_per_block(int64_t row_bytes) {
   return std::max<int64_t>(1, std::min<int64_t>(64, (int64_t(1) << 19) / std::max<int64_t>(row_bytes, 1)));
 }
 
-// The apply inputs the patch reads, as raw pointers taken once per block.
+// The apply inputs the patch (and the features-first gather) reads, as raw pointers taken once per block.
 template <typename T>
 struct PatchSource {
   const int64_t *rs, *nbr;
@@ -167,7 +167,7 @@ void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, int64_t ld, T* _
 // more where a row is a multiple of 4 KiB, so a tile's rows do not share one set of the L1 cache
 // (taps * Cin = 64 * 96 or 64 * 64 floats are).
 int64_t patch_stride(bool panels, int64_t row_length) {
-  return panels && (row_length * 4) % 4096 == 0 ? row_length + 16 : row_length;
+  return panels && (row_length * sizeof(float)) % 4096 == 0 ? row_length + 16 : row_length;
 }
 
 // y = x rounded to bf16 (to nearest even), 16 at a time where the CPU has AVX512-BF16 (which
@@ -377,10 +377,10 @@ at::Tensor features_first_products(const ApplyInputs& in, const at::Tensor& Wp) 
 template <typename T, int Cout = 0>
 void gather_products(const ApplyInputs& in, const T* __restrict__ g, int64_t b, int64_t e, T* __restrict__ o) {
   const int64_t cout = Cout > 0 ? Cout : in.cout, TC = in.taps * cout, C = in.C;
-  const int64_t* rs = in.rs.data_ptr<int64_t>();
-  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
-  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
-  const T* cw = in.cw.data_ptr<T>();
+  const PatchSource<T> s(in);
+  const int64_t *rs = s.rs, *nbr = s.nbr;
+  const int32_t* cidx = s.cidx;
+  const T* cw = s.cw;
   std::vector<T> sums(Cout > 0 ? 0 : cout);
   T acc[Cout > 0 ? Cout : 1];
   T* __restrict__ oq = Cout > 0 ? acc : sums.data();
@@ -406,10 +406,10 @@ template <int C>
 void gather_products_sse(const ApplyInputs& in, const float* __restrict__ g, int64_t b, int64_t e,
                          float* __restrict__ o) {
   const int64_t TC = in.taps * 3;
-  const int64_t* rs = in.rs.data_ptr<int64_t>();
-  const int64_t* nbr = in.nbr.data_ptr<int64_t>();
-  const int32_t* cidx = in.cidx.data_ptr<int32_t>();
-  const float* cw = in.cw.data_ptr<float>();
+  const PatchSource<float> s(in);
+  const int64_t *rs = s.rs, *nbr = s.nbr;
+  const int32_t* cidx = s.cidx;
+  const float* cw = s.cw;
   for (int64_t q = b; q < e; ++q) {
     __m128 acc[C];
     for (int c = 0; c < C; ++c) acc[c] = _mm_setzero_ps();

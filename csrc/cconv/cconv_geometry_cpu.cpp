@@ -131,14 +131,14 @@ void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, a
   const float *xi = D.xi, *xq = D.xq, *ext = D.ext;
   const int64_t *nbr = D.nbr, *rs = D.rs;
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
-    std::vector<float> a(rs[e] - rs[b]);
+    std::vector<float> a(o.normalize ? rs[e] - rs[b] : 0);  // each pair's window, for psi
     float d[3][8] = {}, ev[8] = {1, 1, 1, 1, 1, 1, 1, 1}, wg[8][8], ag[8];
     int32_t ig[8][8];
     int lanes = 0;
     int64_t p0 = rs[b];  // the group's first pair: a row's pairs are consecutive
     auto flush = [&] {
       avx2::geometry8(o, d, ev, wg, ig, ag);
-      std::memcpy(a.data() + (p0 - rs[b]), ag, sizeof(float) * lanes);
+      if (o.normalize) std::memcpy(a.data() + (p0 - rs[b]), ag, sizeof(float) * lanes);
       std::memcpy(D.w + p0 * 8, wg, sizeof(float) * 8 * lanes);
       std::memcpy(D.idx + p0 * 8, ig, sizeof(int32_t) * 8 * lanes);
       p0 += lanes;
@@ -172,7 +172,7 @@ void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Te
   const int C = taps_per_point(o.interpolation);
   at::parallel_for(0, in.num_out, 256, [&](int64_t b, int64_t e) {
     PairGeometry<T> g;
-    std::vector<T> a(rs[e] - rs[b]);
+    std::vector<T> a(o.normalize ? rs[e] - rs[b] : 0);  // each pair's window, for psi
     for (int64_t q = b; q < e; ++q) {
       const T extent = ext[in.per_query_extent ? q : 0];
       for (int64_t p = rs[q]; p < rs[q + 1]; ++p) {
@@ -183,7 +183,7 @@ void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Te
           idx[p * C + c] = g.idx[c];
           w[p * C + c] = g.a * g.w[c];
         }
-        a[p - rs[b]] = g.a;
+        if (o.normalize) a[p - rs[b]] = g.a;
       }
     }
     if (o.normalize) normalize_rows(rs, b, e, a.data(), C, w);

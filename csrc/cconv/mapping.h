@@ -24,7 +24,7 @@ enum class Mapping { kBallToCubeVolumePreserving = 0, kBallToCubeRadial = 1, kId
 namespace detail {
 
 // atan(x) for |x| <= 1. In float32: Cephes' atanf (one reduction by pi/4, a degree-9 odd
-// polynomial, ~2e-7 relative error), whose every operation geometry_simd.h repeats lane by lane,
+// polynomial, ~2e-7 relative error), whose every operation geometry_avx2.h repeats lane by lane,
 // so the scalar and vector geometry give the same bits; in float64 std::atan.
 inline float atan_unit(float x) {
   const float ax = std::abs(x);
