@@ -7,9 +7,9 @@
 // gradient (scattered into per-thread buffers) and the corner-weight gradient
 // (dot products); the filter gradient is patch^T @ gout accumulated per thread.
 // In fp32 on an AVX2 or AVX-512 CPU these GEMMs, and the features-first one, run on
-// panel_gemm.h's register tiles (blocks of whole tiles; patch rows built by FMAs in registers
-// where Cin is 64 or 96, and padded by patch_stride against L1 set conflicts); in float64 or
-// elsewhere on at::mm (MKL).
+// panel_gemm.h's register tiles (blocks of whole tiles; patch rows padded by patch_stride against
+// L1 set conflicts); in float64 or elsewhere on at::mm (MKL). Where Cin is 64 or 96 a row's
+// entries are first sorted by tap (TapOrder), so each tap's sum is built in registers.
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
@@ -17,7 +17,7 @@
 // (its float32 gather in SSE on x86-64).
 //
 // bf16 (inference only): each patch row is still built in fp32 (sums of many pairs), then
-// rounded to bf16 into a block of up to 16 MiB of rows; W2d is rounded once per call; the
+// rounded to bf16 (from the registers, with AVX512-BF16) into a block of up to 16 MiB of rows; W2d is rounded once per call; the
 // block's GEMM runs on bf16 (oneDNN, multithreaded: AMX or AVX512-BF16 where present) with
 // fp32 accumulation and its [rows, Cout] result is widened
 // into the fp32 output. The features-first path stays fp32: its GEMM (K = Cin = 64, [Nin,
@@ -87,10 +87,10 @@ struct PatchSource {
   const int64_t *rs, *nbr;
   const int32_t* cidx;
   const T *cw, *feat;
-  int64_t cin, C;
+  int64_t cin, C, taps;
   explicit PatchSource(const ApplyInputs& in)
       : rs(in.rs.data_ptr<int64_t>()), nbr(in.nbr.data_ptr<int64_t>()), cidx(in.cidx.data_ptr<int32_t>()),
-        cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C) {}
+        cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C), taps(in.taps) {}
 };
 
 // row r of the im2col matrix, added into `row` (zeroed by the caller); Cin > 0: a compile-time
@@ -109,67 +109,6 @@ inline void build_row(const PatchSource<T>& s, int64_t r, T* __restrict__ row) {
   }
 }
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-template <int V>
-__attribute__((target("avx2,fma"))) void build_row_v(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
-  const int64_t cin = 8 * V, C = s.C;
-  for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
-    const float* __restrict__ f = s.feat + s.nbr[p] * cin;
-    if (p + 1 < s.rs[r + 1]) { const char* nf = reinterpret_cast<const char*>(s.feat + s.nbr[p + 1] * cin);
-      for (int l = 0; l < V / 2; ++l) _mm_prefetch(nf + 64 * l, _MM_HINT_T0); }
-    __m256 fk[V];
-#pragma GCC unroll 16
-    for (int v = 0; v < V; ++v) fk[v] = _mm256_loadu_ps(f + 8 * v);
-    for (int64_t c = 0; c < C; ++c) {
-      const __m256 w = _mm256_set1_ps(s.cw[p * C + c]);
-      float* dst = row + int64_t(s.cidx[p * C + c]) * cin;
-#pragma GCC unroll 16
-      for (int v = 0; v < V; ++v) _mm256_storeu_ps(dst + 8 * v, _mm256_fmadd_ps(w, fk[v], _mm256_loadu_ps(dst + 8 * v)));
-    }
-  }
-}
-void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
-  switch (s.cin) {
-    case 64: return build_row_v<8>(s, r, row);
-    case 96: return build_row_v<12>(s, r, row);
-    case 3: return build_row<float, 3>(s, r, row);
-    case 4: return build_row<float, 4>(s, r, row);
-    default: return build_row<float>(s, r, row);
-  }
-}
-#endif
-
-// One patch row; fast_rows: build_row_avx2 (float32 on an AVX2 CPU; it keeps build_row for a Cin
-// other than 64 and 96)
-template <typename T>
-inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row, bool fast_rows) {
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  if constexpr (std::is_same<T, float>::value)
-    if (fast_rows) return build_row_avx2(s, r, row);
-#endif
-  switch (s.cin) {
-    case 3: return build_row<T, 3>(s, r, row);
-    case 4: return build_row<T, 4>(s, r, row);
-    default: return build_row<T>(s, r, row);
-  }
-}
-
-// patch rows [r0, r1) of the im2col matrix, ld floats apart
-template <typename T>
-void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, int64_t ld, T* __restrict__ patch,
-                 bool fast_rows = false) {
-  const PatchSource<T> src(in);
-  std::memset(patch, 0, sizeof(T) * (r1 - r0) * ld);
-  for (int64_t r = r0; r < r1; ++r) build_row_on<T>(src, r, patch + (r - r0) * ld, fast_rows);
-}
-
-// The row stride of a block of patch rows (row_length entries each) for panel_gemm: one cache line
-// more where a row is a multiple of 4 KiB, so a tile's rows do not share one set of the L1 cache
-// (taps * Cin = 64 * 96 or 64 * 64 floats are).
-int64_t patch_stride(bool panels, int64_t row_length) {
-  return panels && (row_length * sizeof(float)) % 4096 == 0 ? row_length + 16 : row_length;
-}
-
 // y = x rounded to bf16 (to nearest even), 16 at a time where the CPU has AVX512-BF16 (which
 // flushes denormal inputs, |x| < 1.2e-38, to zero)
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
@@ -186,6 +125,138 @@ void round_to_bf16(const float* x, c10::BFloat16* y, int64_t n) {
   if (native) return round_to_bf16_avx512(x, y, n);
 #endif
   for (int64_t k = 0; k < n; ++k) y[k] = c10::BFloat16(x[k]);
+}
+
+// A patch row's (pair, corner) entries grouped by tap, in (pair, corner) order within a tap (a
+// stable counting sort), so that each tap's sum stays in registers and is stored once: adding
+// every entry into the row in memory instead made ~2 cycles of load, FMA and store per 8 floats
+// (the row is 16 or 24 KiB, beside the neighbours' features in L1). The sums run in the same
+// order either way, so a row gets the same bits.
+struct TapOrder {
+  std::vector<int32_t> begin, next;  // tap t's entries: [begin[t], begin[t + 1])
+  std::vector<float> w;
+  std::vector<const float*> f;
+
+  void sort(const PatchSource<float>& s, int64_t r) {
+    const int64_t p0 = s.rs[r], np = s.rs[r + 1] - p0, C = s.C, n = np * C, cin = s.cin;
+    const int32_t* __restrict__ ci = s.cidx + p0 * C;
+    const float* __restrict__ cw = s.cw + p0 * C;
+    const int64_t* __restrict__ nbr = s.nbr + p0;
+    begin.assign(s.taps + 1, 0);
+    int32_t* __restrict__ b = begin.data();
+    for (int64_t e = 0; e < n; ++e) ++b[ci[e] + 1];
+    for (int64_t t = 0; t < s.taps; ++t) b[t + 1] += b[t];
+    next.assign(begin.begin(), begin.end() - 1);
+    w.resize(n);
+    f.resize(n);
+    int32_t* __restrict__ nx = next.data();
+    float* __restrict__ wd = w.data();
+    const float** __restrict__ fd = f.data();
+    for (int64_t p = 0; p < np; ++p) {
+      const float* fp = s.feat + nbr[p] * cin;
+      for (int64_t l = 0; l < cin; l += 16) __builtin_prefetch(fp + l);
+      for (int64_t c = 0; c < C; ++c) {
+        const int32_t k = nx[ci[p * C + c]]++;
+        wd[k] = cw[p * C + c];
+        fd[k] = fp;
+      }
+    }
+  }
+};
+
+// Whether build_row_avx2 writes every entry of a row (so the row needs no zeroing).
+bool writes_whole_row(int64_t cin) { return cin == 64 || cin == 96; }
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// acc = tap t's sum over its entries (sorted by TapOrder), Cin = 8 * V
+template <int V>
+__attribute__((target("avx2,fma"), always_inline)) inline void tap_sum(const TapOrder& order, int64_t t, __m256* acc) {
+#pragma GCC unroll 16
+  for (int v = 0; v < V; ++v) acc[v] = _mm256_setzero_ps();
+  for (int32_t k = order.begin[t]; k < order.begin[t + 1]; ++k) {
+    const __m256 w = _mm256_set1_ps(order.w[k]);
+    const float* __restrict__ f = order.f[k];
+#pragma GCC unroll 16
+    for (int v = 0; v < V; ++v) acc[v] = _mm256_fmadd_ps(w, _mm256_loadu_ps(f + 8 * v), acc[v]);
+  }
+}
+
+// Row r of the im2col matrix, Cin = 8 * V, every tap written (no zeroing needed).
+template <int V>
+__attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<float>& s, int64_t r, TapOrder& order,
+                                                          float* __restrict__ row) {
+  order.sort(s, r);
+  for (int64_t t = 0; t < s.taps; ++t) {
+    __m256 acc[V];
+    tap_sum<V>(order, t, acc);
+#pragma GCC unroll 16
+    for (int v = 0; v < V; ++v) _mm256_storeu_ps(row + (t * V + v) * 8, acc[v]);
+  }
+}
+
+// The same rounded to bf16 (to nearest even, as round_to_bf16) straight from the registers: a
+// round trip through memory (two 32-byte stores read back as one 64-byte load) cannot be forwarded.
+template <int V>
+__attribute__((target("avx2,fma,avx512f,avx512vl,avx512bf16"))) void build_row_by_tap_bf16(
+    const PatchSource<float>& s, int64_t r, TapOrder& order, c10::BFloat16* __restrict__ row) {
+  order.sort(s, r);
+  for (int64_t t = 0; t < s.taps; ++t) {
+    __m256 acc[V];
+    tap_sum<V>(order, t, acc);
+#pragma GCC unroll 16
+    for (int v = 0; v < V; ++v)
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(row + (t * V + v) * 8), reinterpret_cast<__m128i>(_mm256_cvtneps_pbh(acc[v])));
+  }
+}
+
+// A bf16 row of Cin 64 or 96 (writes_whole_row) on a CPU with AVX512-BF16.
+void build_bf16_row(const PatchSource<float>& s, int64_t r, TapOrder& order, c10::BFloat16* row) {
+  if (s.cin == 64) return build_row_by_tap_bf16<8>(s, r, order, row);
+  return build_row_by_tap_bf16<12>(s, r, order, row);
+}
+
+// A row in float32 (zeroed first unless writes_whole_row), Cin 64 and 96 by tap.
+void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ row, TapOrder& order) {
+  switch (s.cin) {
+    case 64: return build_row_by_tap<8>(s, r, order, row);
+    case 96: return build_row_by_tap<12>(s, r, order, row);
+    case 3: return build_row<float, 3>(s, r, row);
+    case 4: return build_row<float, 4>(s, r, row);
+    default: return build_row<float>(s, r, row);
+  }
+}
+#endif
+
+// One patch row (zeroed by the caller unless fast_rows and writes_whole_row); fast_rows:
+// build_row_avx2 (float32 on an AVX2 CPU; it keeps build_row for a Cin other than 64 and 96)
+template <typename T>
+inline void build_row_on(const PatchSource<T>& s, int64_t r, T* __restrict__ row, bool fast_rows, TapOrder& order) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  if constexpr (std::is_same<T, float>::value)
+    if (fast_rows) return build_row_avx2(s, r, row, order);
+#endif
+  switch (s.cin) {
+    case 3: return build_row<T, 3>(s, r, row);
+    case 4: return build_row<T, 4>(s, r, row);
+    default: return build_row<T>(s, r, row);
+  }
+}
+
+// patch rows [r0, r1) of the im2col matrix, ld floats apart
+template <typename T>
+void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, int64_t ld, T* __restrict__ patch,
+                 bool fast_rows = false) {
+  const PatchSource<T> src(in);
+  TapOrder order;
+  if (!(fast_rows && writes_whole_row(in.cin))) std::memset(patch, 0, sizeof(T) * (r1 - r0) * ld);
+  for (int64_t r = r0; r < r1; ++r) build_row_on<T>(src, r, patch + (r - r0) * ld, fast_rows, order);
+}
+
+// The row stride of a block of patch rows (row_length entries each) for panel_gemm: one cache line
+// more where a row is a multiple of 4 KiB, so a tile's rows do not share one set of the L1 cache
+// (taps * Cin = 64 * 96 or 64 * 64 floats are).
+int64_t patch_stride(bool panels, int64_t row_length) {
+  return panels && (row_length * sizeof(float)) % 4096 == 0 ? row_length + 16 : row_length;
 }
 
 // out_rows = patch[:rows] @ W with `patch` holding B rows (those past `rows` zeroed here). Every GEMM
@@ -213,15 +284,27 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
   const auto W = in.W2d.to(at::kBFloat16);
   const PatchSource<float> src(in);
   const bool fast_rows = panel_gemm_supported();
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  const bool native_rows = fast_rows && writes_whole_row(in.cin) && __builtin_cpu_supports("avx512bf16");
+#else
+  const bool native_rows = false;
+#endif
   auto patch = at::empty({B, KC}, W.options());
   c10::BFloat16* P = patch.data_ptr<c10::BFloat16>();
   for (int64_t r0 = 0; r0 < in.num_out; r0 += B) {
     const int64_t rows = std::min(B, in.num_out - r0);
     at::parallel_for(0, rows, 16, [&](int64_t b, int64_t e) {
-      std::vector<float> row(KC);
+      TapOrder order;
+      std::vector<float> row(native_rows ? 0 : KC);
       for (int64_t i = b; i < e; ++i) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+        if (native_rows) {
+          build_bf16_row(src, r0 + i, order, P + i * KC);
+          continue;
+        }
+#endif
         std::fill(row.begin(), row.end(), 0.f);
-        build_row_on<float>(src, r0 + i, row.data(), fast_rows);
+        build_row_on<float>(src, r0 + i, row.data(), fast_rows, order);
         round_to_bf16(row.data(), P + i * KC, KC);
       }
     });
