@@ -44,6 +44,7 @@ TORCH_LIBRARY(lfcc, m) {
         "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask) -> "
         "(Tensor grad_filters, Tensor grad_inp_features, Tensor grad_corner_weight)");
   m.def("panel_mm(Tensor a, Tensor b, Tensor? c=None, bool avx512=True) -> Tensor");  // cconv/panel_gemm.h
+  m.def("panel_mm_bf16(Tensor a, Tensor b) -> Tensor");  // cconv/panel_gemm.h
   m.def("build_info() -> str", &build_info);
 }
 

@@ -35,6 +35,7 @@
 #include "panel_gemm.h"
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#include <cpuid.h>
 #include <immintrin.h>
 #endif
 
@@ -255,8 +256,10 @@ void build_patch(const ApplyInputs& in, int64_t r0, int64_t r1, int64_t ld, T* _
 // The row stride of a block of patch rows (row_length entries each) for panel_gemm: one cache line
 // more where a row is a multiple of 4 KiB, so a tile's rows do not share one set of the L1 cache
 // (taps * Cin = 64 * 96 or 64 * 64 floats are).
+template <typename T = float>
 int64_t patch_stride(bool panels, int64_t row_length) {
-  return panels && (row_length * sizeof(float)) % 4096 == 0 ? row_length + 16 : row_length;
+  constexpr int64_t line = 64 / sizeof(T);
+  return panels && (row_length * sizeof(T)) % 4096 == 0 ? row_length + line : row_length;
 }
 
 // out_rows = patch[:rows] @ W with `patch` holding B rows (those past `rows` zeroed here). Every GEMM
@@ -324,6 +327,49 @@ int64_t block_rows(bool panels, int64_t row_bytes) {
   const int64_t tile = panel_tile_rows();
   return std::max(tile, rows_per_block(row_bytes) / tile * tile);
 }
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// Whether the CPU has AMX-BF16 (CPUID leaf 7, EDX bit 22), where oneDNN's large bf16 GEMMs win.
+bool has_amx_bf16() {
+  static const bool cpu = [] {
+    unsigned a, b, c, d;
+    return __get_cpuid_count(7, 0, &a, &b, &c, &d) && (d >> 22 & 1u);
+  }();
+  return cpu;
+}
+#endif
+
+// Whether the bf16 forward runs as the fp32 one does, each L2-sized block of bf16 rows multiplied
+// where it was built by panel_gemm_bf16 (AVX512-BF16 without AMX; Cin 64 or 96, Cout % 16 == 0).
+bool bf16_panels(const ApplyInputs& in) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  return panel_gemm_bf16_supported() && !has_amx_bf16() && writes_whole_row(in.cin) && in.cout % 16 == 0;
+#else
+  return false;
+#endif
+}
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// The bf16 forward on bf16_panels: W packed once, blocks of rows in parallel, no patch in memory.
+void apply_forward_bf16_panels(const ApplyInputs& in, at::Tensor& out) {
+  const int64_t KC = in.taps * in.cin;
+  const int64_t B = block_rows(true, KC * sizeof(c10::BFloat16));
+  const int64_t ld = patch_stride<c10::BFloat16>(true, KC);
+  const int64_t nblocks = (in.num_out + B - 1) / B;
+  const at::Tensor Wp = pack_panels_bf16(in.W2d);
+  const PatchSource<float> src(in);
+  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
+    TapOrder order;
+    std::vector<c10::BFloat16> patch(B * ld);
+    for (int64_t blk = b; blk < e; ++blk) {
+      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+      for (int64_t r = r0; r < r1; ++r) build_bf16_row(src, r, order, patch.data() + (r - r0) * ld);
+      panel_gemm_bf16(patch.data(), ld, Wp.data_ptr<c10::BFloat16>(), KC, in.cout,
+                      out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0);
+    }
+  });
+}
+#endif
 
 template <typename T>
 void apply_forward(const ApplyInputs& in, at::Tensor& out) {
@@ -581,6 +627,12 @@ at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_feat
   auto out = at::empty({in.num_out, in.cout}, filters.options());
   if (in.num_out == 0) return out;
   if (bf16 && !features_first(in)) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+    if (bf16_panels(in)) {
+      apply_forward_bf16_panels(in, out);
+      return out;
+    }
+#endif
     apply_forward_bf16(in, out);
     return out;
   }

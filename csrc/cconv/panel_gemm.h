@@ -47,4 +47,18 @@ void pack_panels(const float* B, int64_t ldb, int64_t K, int64_t N, float* panel
 void panel_gemm(const float* A, int64_t a_row, int64_t a_col, const float* panels, int64_t K, int64_t N,
                 float* C, int64_t ldc, int64_t M, bool accumulate, bool avx512 = true);
 
+// bf16 operands, fp32 sums (AVX512-BF16, without AMX: the apply op's bf16 forward). The CPU runs it.
+bool panel_gemm_bf16_supported();
+
+// B [K, N] float32, K even, N % 16 == 0 -> bf16 (rounded to nearest even) panels [N / 16, K / 2, 16, 2]:
+// each 16-column panel holds, per pair of rows of B, the pair of every column side by side.
+at::Tensor pack_panels_bf16(const at::Tensor& B);
+
+// C[m, n] = sum_k A[m * lda + k] * B[k, n] for m < M (overwritten), A bf16 row-major with K even,
+// `panels` = pack_panels_bf16(B). Each C element is one chain of k-pair dot products in order (each
+// pair's two products added one after the other, rounded to fp32), so a row's value depends only on
+// that row of A.
+void panel_gemm_bf16(const c10::BFloat16* A, int64_t lda, const c10::BFloat16* panels, int64_t K, int64_t N,
+                     float* C, int64_t ldc, int64_t M);
+
 }  // namespace lfcc

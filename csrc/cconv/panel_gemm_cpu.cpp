@@ -7,6 +7,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <cstring>
 #include <optional>
 
 #include "cpu_kernels.h"
@@ -34,6 +35,20 @@ at::Tensor pack_panels(const at::Tensor& B) {
   const auto rows = B.contiguous();
   auto panels = at::empty({B.size(1) / kPanel, B.size(0), kPanel}, B.options());
   pack_panels(rows.data_ptr<float>(), B.size(1), B.size(0), B.size(1), panels.data_ptr<float>());
+  return panels;
+}
+
+at::Tensor pack_panels_bf16(const at::Tensor& B) {
+  TORCH_CHECK(B.dim() == 2 && B.size(0) % 2 == 0 && B.size(1) % kPanel == 0 && B.scalar_type() == at::kFloat,
+              "pack_panels_bf16 takes float32 [K, N] with K even and N % 16 == 0");
+  const int64_t K = B.size(0), N = B.size(1);
+  const auto rows = B.contiguous();
+  const float* b = rows.data_ptr<float>();
+  auto panels = at::empty({N / kPanel, K / 2, kPanel, 2}, B.options().dtype(at::kBFloat16));
+  c10::BFloat16* p = panels.data_ptr<c10::BFloat16>();
+  for (int64_t n = 0; n < N; n += kPanel)
+    for (int64_t k = 0; k < K; ++k)
+      for (int64_t j = 0; j < kPanel; ++j) p[n * K + (k / 2) * 2 * kPanel + 2 * j + k % 2] = c10::BFloat16(b[k * N + n + j]);
   return panels;
 }
 
@@ -94,11 +109,6 @@ __attribute__((target("avx512f"))) inline void tile512(const float* A, int64_t a
 #undef LFCC_Y_LOAD
 #undef LFCC_Y_FMA
 #undef LFCC_Y_STORE
-#undef LFCC_ROWS12
-#undef LFCC_Z_ZERO
-#undef LFCC_Z_LOAD
-#undef LFCC_Z_FMA
-#undef LFCC_Z_STORE
 
 // A tile: rows x (panels * 16) of C from A's rows and `panels` panels panel_stride apart.
 using Tile = void (*)(const float*, int64_t, int64_t, const float*, int64_t, int64_t, float*, int64_t, bool);
@@ -112,6 +122,39 @@ bool has_avx512() {
   static const bool cpu = __builtin_cpu_supports("avx512f");
   return cpu;
 }
+
+// bf16 with AVX512-BF16: one R x 32 tile (R <= 12) over two adjacent panels (NP = 2; the last
+// alone where N % 32 == 16) and k-pairs [0, pairs): vdpbf16ps adds a[2j] * b[2j] + a[2j + 1] * b[2j + 1]
+// into lane j, with a = the row's pair A[m, 2kp .. 2kp + 1] broadcast and b = the panel's 16 columns
+// of that pair. Each C element is one chain over the pairs in order, as in the fp32 tiles.
+#define LFCC_H_DOT(r) if (r < R) { int32_t pair; std::memcpy(&pair, A + r * lda + 2 * kp, sizeof pair); \
+    const __m512bh a = reinterpret_cast<__m512bh>(_mm512_set1_epi32(pair)); \
+    c##r##0 = _mm512_dpbf16_ps(c##r##0, a, b0); if (NP == 2) c##r##1 = _mm512_dpbf16_ps(c##r##1, a, b1); }
+template <int R, int NP>
+__attribute__((target("avx512f,avx512bf16"))) inline void tile_bf16(const c10::BFloat16* A, int64_t lda,
+                                                                    const c10::BFloat16* P, int64_t panel_stride,
+                                                                    int64_t pairs, float* C, int64_t ldc,
+                                                                    bool accumulate) {
+  LFCC_ROWS12(LFCC_Z_ZERO)
+  if (accumulate) { LFCC_ROWS12(LFCC_Z_LOAD) }
+  for (int64_t kp = 0; kp < pairs; ++kp) {
+    const __m512bh b0 = reinterpret_cast<__m512bh>(_mm512_loadu_si512(P + kp * 2 * kPanel));
+    const __m512bh b1 = NP == 2 ? reinterpret_cast<__m512bh>(_mm512_loadu_si512(P + panel_stride + kp * 2 * kPanel)) : b0;
+    LFCC_ROWS12(LFCC_H_DOT)
+  }
+  LFCC_ROWS12(LFCC_Z_STORE)
+}
+#undef LFCC_H_DOT
+#undef LFCC_ROWS12
+#undef LFCC_Z_ZERO
+#undef LFCC_Z_LOAD
+#undef LFCC_Z_FMA
+#undef LFCC_Z_STORE
+using TileBf16 = void (*)(const c10::BFloat16*, int64_t, const c10::BFloat16*, int64_t, int64_t, float*, int64_t, bool);
+template <int NP>
+constexpr TileBf16 kTilesBf16[kTileRows512 + 1] = {
+    nullptr, tile_bf16<1, NP>, tile_bf16<2, NP>, tile_bf16<3, NP>, tile_bf16<4, NP>, tile_bf16<5, NP>, tile_bf16<6, NP>,
+    tile_bf16<7, NP>, tile_bf16<8, NP>, tile_bf16<9, NP>, tile_bf16<10, NP>, tile_bf16<11, NP>, tile_bf16<12, NP>};
 
 // The tiles of one instruction set: up to `rows` x `panels` panels each; pick(r, np) the r x np one.
 struct Tiling {
@@ -142,6 +185,26 @@ void panel_gemm(const float* A, int64_t a_row, int64_t a_col, const float* panel
   }
 }
 
+bool panel_gemm_bf16_supported() {
+  static const bool cpu = panel_gemm_supported() && has_avx512() && __builtin_cpu_supports("avx512bf16");
+  return cpu;
+}
+
+void panel_gemm_bf16(const c10::BFloat16* A, int64_t lda, const c10::BFloat16* panels, int64_t K, int64_t N,
+                     float* C, int64_t ldc, int64_t M) {
+  TORCH_CHECK(panel_gemm_bf16_supported(), "panel_gemm_bf16 needs AVX512-BF16 (check panel_gemm_bf16_supported first)");
+  for (int64_t k0 = 0; k0 < K; k0 += kDepth) {
+    const int64_t depth = std::min(kDepth, K - k0);
+    for (int64_t m = 0; m < M; m += kTileRows512) {
+      const int64_t rows = std::min(kTileRows512, M - m);
+      for (int64_t n = 0; n < N; n += 2 * kPanel) {
+        const TileBf16 tile = (N - n) / kPanel >= 2 ? kTilesBf16<2>[rows] : kTilesBf16<1>[rows];
+        tile(A + m * lda + k0, lda, panels + n * K + k0 * kPanel, K * kPanel, depth / 2, C + m * ldc + n, ldc, k0 > 0);
+      }
+    }
+  }
+}
+
 #else
 
 bool panel_gemm_supported() { return false; }
@@ -150,6 +213,10 @@ int64_t panel_tile_rows() { return 1; }
 
 void panel_gemm(const float*, int64_t, int64_t, const float*, int64_t, int64_t, float*, int64_t, int64_t, bool, bool) {
   TORCH_CHECK(false, "panel_gemm needs an x86-64 CPU with AVX2 (check panel_gemm_supported first)");
+}
+bool panel_gemm_bf16_supported() { return false; }
+void panel_gemm_bf16(const c10::BFloat16*, int64_t, const c10::BFloat16*, int64_t, int64_t, float*, int64_t, int64_t) {
+  TORCH_CHECK(false, "panel_gemm_bf16 needs an x86-64 CPU with AVX512-BF16 (check panel_gemm_bf16_supported first)");
 }
 
 #endif
@@ -180,8 +247,34 @@ at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::opt
   return out;
 }
 
+at::Tensor panel_mm_bf16_cpu(const at::Tensor& a, const at::Tensor& b) {
+  TORCH_CHECK(panel_gemm_bf16_supported(), "lfcc::panel_mm_bf16 needs an x86-64 CPU with AVX-512 and AVX512-BF16");
+  TORCH_CHECK(a.dim() == 2 && b.dim() == 2 && a.size(1) == b.size(0), "panel_mm_bf16 takes a [M, K] and b [K, N], got ",
+              a.sizes(), " and ", b.sizes());
+  TORCH_CHECK((a.scalar_type() == at::kFloat || a.scalar_type() == at::kBFloat16) && b.scalar_type() == at::kFloat,
+              "panel_mm_bf16 takes a float32 or bfloat16 and b float32 (it rounds them to bf16)");
+  const int64_t M = a.size(0), K = a.size(1), N = b.size(1);
+  TORCH_CHECK(N % kPanel == 0 && K % 2 == 0, "panel_mm_bf16 needs N % 16 == 0 and K even, got K = ", K, ", N = ", N);
+  auto out = at::zeros({M, N}, b.options());
+  if (M == 0 || N == 0 || K == 0) return out;
+  // a's rows as they are where they are bf16 with unit column stride (the bench pads them)
+  at::Tensor rows = a.to(at::kBFloat16);
+  if (rows.stride(1) != 1) rows = rows.contiguous();
+  const int64_t lda = rows.stride(0);
+  const at::Tensor panels = pack_panels_bf16(b);
+  at::parallel_for(0, (M + kTileRows512 - 1) / kTileRows512, 1, [&](int64_t t0, int64_t t1) {
+    const int64_t m0 = t0 * kTileRows512, count = std::min(M, t1 * kTileRows512) - m0;
+    panel_gemm_bf16(rows.data_ptr<c10::BFloat16>() + m0 * lda, lda, panels.data_ptr<c10::BFloat16>(), K, N,
+                    out.data_ptr<float>() + m0 * N, N, count);
+  });
+  return out;
+}
+
 }  // namespace
 
-TORCH_LIBRARY_IMPL(lfcc, CPU, m) { m.impl("panel_mm", &panel_mm_cpu); }
+TORCH_LIBRARY_IMPL(lfcc, CPU, m) {
+  m.impl("panel_mm", &panel_mm_cpu);
+  m.impl("panel_mm_bf16", &panel_mm_bf16_cpu);
+}
 
 }  // namespace lfcc

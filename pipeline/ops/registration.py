@@ -133,6 +133,13 @@ def _panel_mm_fake(a, b, c=None, avx512=True):
     return a.new_empty((a.shape[0], b.shape[1]))
 
 
+@torch.library.register_fake("lfcc::panel_mm_bf16")
+def _panel_mm_bf16_fake(a, b):
+    _panel_mm_fake(a.float(), b)
+    torch._check(a.shape[1] % 2 == 0, lambda: "panel_mm_bf16 needs K even")
+    return a.new_empty((a.shape[0], b.shape[1]))
+
+
 _GEOMETRY_ARGS = ("kernel_size", "interpolation", "mapping", "align_corners", "window", "normalize")
 
 
