@@ -9,9 +9,11 @@ import sys
 import pytest
 import torch
 
-from pipeline.ops import ContinuousConv, ConvOptions, Neighbors, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import ContinuousConv, ConvOptions, Neighbors, _ext, cconv_apply, cconv_geometry, radius_search
 import reference
 from pipeline.ops.options import INTERPOLATIONS, MAPPINGS
+
+_ext.load()  # torch.ops.lfcc (panel_mm) before any test that calls it directly
 
 F64 = torch.float64
 ALL_OPTIONS = [ConvOptions((3, 4, 5), i, m, a, w, n)
@@ -163,6 +165,34 @@ def test_panel_gemm_matches_float64_and_keeps_each_rows_bits(m, k, n, transposed
     assert torch.equal(torch.ops.lfcc.panel_mm(a[:head], b), torch.ops.lfcc.panel_mm(a, b)[:head])
     with pytest.raises(RuntimeError, match="N % 16 == 0"):
         torch.ops.lfcc.panel_mm(a, b[:, :15])
+
+
+def has_avx512_bf16() -> bool:
+    try:
+        flags = open("/proc/cpuinfo").read().split()
+    except OSError:
+        return False
+    return "avx512f" in flags and "avx512_bf16" in flags
+
+
+@pytest.mark.skipif(not has_avx512_bf16(), reason="lfcc::panel_mm_bf16 runs AVX512-BF16 instructions")
+@pytest.mark.parametrize("m, k, n", [(1, 2, 16), (5, 4, 16), (13, 600, 48), (25, 6144, 64), (101, 40, 32)])
+def test_bf16_panel_gemm_matches_float64_of_the_rounded_operands_and_keeps_each_rows_bits(m, k, n):
+    """The bf16 kernel of the apply op's bf16 forward (CPUs without AMX): products of bf16 values are exact in
+    fp32, so the error is that of fp32 sums alone."""
+    g = torch.Generator().manual_seed(m * k)
+    a, b = torch.randn(m, k, generator=g), torch.randn(k, n, generator=g)
+    exact = a.bfloat16().double() @ b.bfloat16().double()
+    ours = torch.ops.lfcc.panel_mm_bf16(a, b)
+    assert ours.dtype == torch.float32
+    torch.testing.assert_close(ours.double(), exact, rtol=1e-5, atol=1e-5 * float(exact.abs().max()))
+    assert torch.equal(torch.ops.lfcc.panel_mm_bf16(a.bfloat16(), b), ours)  # a rounded to nearest even, as given
+    padded = torch.empty(m, k + 32, dtype=torch.bfloat16)[:, :k].copy_(a)  # rows apart as the op's patch rows
+    assert torch.equal(torch.ops.lfcc.panel_mm_bf16(padded, b), ours)
+    head = max(1, m // 2)
+    assert torch.equal(torch.ops.lfcc.panel_mm_bf16(a[:head], b), ours[:head])
+    with pytest.raises(RuntimeError, match="K even"):
+        torch.ops.lfcc.panel_mm_bf16(a[:, :1], b[:1])
 
 
 def hard_pairs_scene(seed=7):
@@ -418,13 +448,14 @@ def test_opcheck_passes_for_every_op():
     if platform.machine() == "x86_64":
         torch.library.opcheck(torch.ops.lfcc.panel_mm.default, (torch.randn(7, 5), torch.randn(5, 16)),
                               test_utils=("test_schema", "test_faketensor"))
+    if has_avx512_bf16():
+        torch.library.opcheck(torch.ops.lfcc.panel_mm_bf16.default, (torch.randn(7, 6), torch.randn(6, 16)),
+                              test_utils=("test_schema", "test_faketensor"))
     torch.library.opcheck(torch.ops.lfcc.radius_search.default, (inp, out, 0.4, True),
                           test_utils=("test_schema", "test_faketensor", "test_autograd_registration"))
 
 
 def test_missing_build_names_the_fix(monkeypatch):
-    from pipeline.ops import _ext
-
     monkeypatch.setitem(sys.modules, "pipeline._C", None)
     with pytest.raises(_ext.ExtensionMissingError, match="make setup"):
         _ext.load.__wrapped__()

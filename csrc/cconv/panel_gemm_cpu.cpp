@@ -255,8 +255,8 @@ at::Tensor panel_mm_bf16_cpu(const at::Tensor& a, const at::Tensor& b) {
               "panel_mm_bf16 takes a float32 or bfloat16 and b float32 (it rounds them to bf16)");
   const int64_t M = a.size(0), K = a.size(1), N = b.size(1);
   TORCH_CHECK(N % kPanel == 0 && K % 2 == 0, "panel_mm_bf16 needs N % 16 == 0 and K even, got K = ", K, ", N = ", N);
-  auto out = at::zeros({M, N}, b.options());
-  if (M == 0 || N == 0 || K == 0) return out;
+  if (M == 0 || N == 0 || K == 0) return at::zeros({M, N}, b.options());
+  auto out = at::empty({M, N}, b.options());
   // a's rows as they are where they are bf16 with unit column stride (the bench pads them)
   at::Tensor rows = a.to(at::kBFloat16);
   if (rows.stride(1) != 1) rows = rows.contiguous();

@@ -144,24 +144,27 @@ def layer_inputs(net: CConvNet, pos, vel, box, normals) -> dict[str, tuple]:
 
 
 def panel_mm(a: torch.Tensor, b: torch.Tensor):
-    """a @ b on the apply op's fp32 register tiles (lfcc::panel_mm), a's rows one cache line apart more as the
-    op stores its patch rows, or None where the tiles do not run it (a CPU without AVX2, Cout % 16 != 0)."""
-    if a.dtype != torch.float32:
-        return None
+    """a @ b on the apply op's register tiles, fp32 (lfcc::panel_mm) or bf16 (lfcc::panel_mm_bf16), a's rows one
+    cache line apart more as the op stores its patch rows, or None where the tiles do not run it (a CPU without
+    AVX2, or without AVX512-BF16 for bf16; Cout % 16 != 0)."""
     _ext.load()
+    op = {torch.float32: torch.ops.lfcc.panel_mm, torch.bfloat16: torch.ops.lfcc.panel_mm_bf16}.get(a.dtype)
+    if op is None:
+        return None
+    b32 = b.float()
     try:
-        torch.ops.lfcc.panel_mm(a[:1], b)
+        op(a[:1], b32)
     except RuntimeError:
         return None
-    rows = torch.empty(a.shape[0], a.shape[1] + 16)[:, :a.shape[1]].copy_(a)
-    return lambda: torch.ops.lfcc.panel_mm(rows, b)
+    rows = torch.empty(a.shape[0], a.shape[1] + 64 // a.element_size(), dtype=a.dtype)[:, :a.shape[1]].copy_(a)
+    return lambda: op(rows, b32)
 
 
 def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
     """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands as
     one large multithreaded call, in fp32 and in bf16 (what the apply op's blocks add up to, without building a
-    patch), summed. fp32: per layer the faster of torch.mm (MKL) and our register tiles, which the frame's
-    layers use; bf16: torch.mm (oneDNN). No bf16 floor where the CPU has no native bf16: emulated GEMMs are
+    patch), summed: per layer the faster of torch.mm (MKL in fp32, oneDNN in bf16) and our register tiles, which
+    the frame's layers use (fp32; bf16 with AVX512-BF16 and no AMX). No bf16 floor where the CPU has no native bf16: emulated GEMMs are
     ~30x slower than fp32 and floor nothing."""
     taps = math.prod(net.shape.kernel_size)
     floor = {}
