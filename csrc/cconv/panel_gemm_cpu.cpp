@@ -133,10 +133,8 @@ bool has_avx512() {
 template <int R, int NP>
 __attribute__((target("avx512f,avx512bf16"))) inline void tile_bf16(const c10::BFloat16* A, int64_t lda,
                                                                     const c10::BFloat16* P, int64_t panel_stride,
-                                                                    int64_t pairs, float* C, int64_t ldc,
-                                                                    bool accumulate) {
+                                                                    int64_t pairs, float* C, int64_t ldc) {
   LFCC_ROWS12(LFCC_Z_ZERO)
-  if (accumulate) { LFCC_ROWS12(LFCC_Z_LOAD) }
   for (int64_t kp = 0; kp < pairs; ++kp) {
     const __m512bh b0 = reinterpret_cast<__m512bh>(_mm512_loadu_si512(P + kp * 2 * kPanel));
     const __m512bh b1 = NP == 2 ? reinterpret_cast<__m512bh>(_mm512_loadu_si512(P + panel_stride + kp * 2 * kPanel)) : b0;
@@ -150,7 +148,7 @@ __attribute__((target("avx512f,avx512bf16"))) inline void tile_bf16(const c10::B
 #undef LFCC_Z_LOAD
 #undef LFCC_Z_FMA
 #undef LFCC_Z_STORE
-using TileBf16 = void (*)(const c10::BFloat16*, int64_t, const c10::BFloat16*, int64_t, int64_t, float*, int64_t, bool);
+using TileBf16 = void (*)(const c10::BFloat16*, int64_t, const c10::BFloat16*, int64_t, int64_t, float*, int64_t);
 template <int NP>
 constexpr TileBf16 kTilesBf16[kTileRows512 + 1] = {
     nullptr, tile_bf16<1, NP>, tile_bf16<2, NP>, tile_bf16<3, NP>, tile_bf16<4, NP>, tile_bf16<5, NP>, tile_bf16<6, NP>,
@@ -193,14 +191,13 @@ bool panel_gemm_bf16_supported() {
 void panel_gemm_bf16(const c10::BFloat16* A, int64_t lda, const c10::BFloat16* panels, int64_t K, int64_t N,
                      float* C, int64_t ldc, int64_t M) {
   TORCH_CHECK(panel_gemm_bf16_supported(), "panel_gemm_bf16 needs AVX512-BF16 (check panel_gemm_bf16_supported first)");
-  for (int64_t k0 = 0; k0 < K; k0 += kDepth) {
-    const int64_t depth = std::min(kDepth, K - k0);
-    for (int64_t m = 0; m < M; m += kTileRows512) {
-      const int64_t rows = std::min(kTileRows512, M - m);
-      for (int64_t n = 0; n < N; n += 2 * kPanel) {
-        const TileBf16 tile = (N - n) / kPanel >= 2 ? kTilesBf16<2>[rows] : kTilesBf16<1>[rows];
-        tile(A + m * lda + k0, lda, panels + n * K + k0 * kPanel, K * kPanel, depth / 2, C + m * ldc + n, ldc, k0 > 0);
-      }
+  // one pass over K per tile: measured 1.3-1.4x faster here than passes of kDepth (8k rows, K = 4096 and
+  // 6144, on AVX512-BF16 without AMX)
+  for (int64_t m = 0; m < M; m += kTileRows512) {
+    const int64_t rows = std::min(kTileRows512, M - m);
+    for (int64_t n = 0; n < N; n += 2 * kPanel) {
+      const TileBf16 tile = (N - n) / kPanel >= 2 ? kTilesBf16<2>[rows] : kTilesBf16<1>[rows];
+      tile(A + m * lda, lda, panels + n * K, K * kPanel, K / 2, C + m * ldc + n, ldc);
     }
   }
 }
