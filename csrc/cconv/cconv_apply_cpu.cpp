@@ -17,9 +17,11 @@
 // (its float32 gather in SSE on x86-64).
 //
 // bf16 (inference only): each patch row is still built in fp32 (sums of many pairs), then
-// rounded to bf16 (from the registers, with AVX512-BF16) into a block of up to 16 MiB of rows; W2d is rounded once per call; the
-// block's GEMM runs on bf16 (oneDNN, multithreaded: AMX or AVX512-BF16 where present) with
-// fp32 accumulation and its [rows, Cout] result is widened
+// rounded to bf16 (from the registers, with AVX512-BF16). With AVX512-BF16 and no AMX the rows go
+// into an L2-sized block, as in fp32, multiplied there by panel_gemm_bf16's tiles (W packed once
+// per call). Elsewhere (AMX, where oneDNN is far faster, or no native bf16) they go into a block of
+// up to 16 MiB; W2d is rounded once per call; the block's GEMM runs on bf16 (oneDNN,
+// multithreaded) with fp32 accumulation and its [rows, Cout] result is widened
 // into the fp32 output. The features-first path stays fp32: its GEMM (K = Cin = 64, [Nin,
 // taps*Cout]) is small, and the layer it serves is the one that writes dx.
 #include <ATen/ATen.h>
