@@ -218,13 +218,27 @@ void build_bf16_row(const PatchSource<float>& s, int64_t r, TapOrder& order, c10
   return build_row_by_tap_bf16<12>(s, r, order, row);
 }
 
+// Row r added into `row` for Cin 4 (the fluid's first layer): one 4-wide FMA per entry, zero
+// weights added as the tap-ordered rows add them. (Masked to 3 lanes for the obstacles' Cin 3 it
+// ran 1.2-1.4x slower than build_row: masked stores are slow on AMD's Zen 4.)
+__attribute__((target("avx2,fma"))) void build_row_4(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
+  const int64_t C = s.C;
+  for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
+    const __m128 f = _mm_loadu_ps(s.feat + s.nbr[p] * 4);
+    for (int64_t c = 0; c < C; ++c) {
+      float* dst = row + int64_t(s.cidx[p * C + c]) * 4;
+      _mm_storeu_ps(dst, _mm_fmadd_ps(_mm_set1_ps(s.cw[p * C + c]), f, _mm_loadu_ps(dst)));
+    }
+  }
+}
+
 // A row in float32 (zeroed first unless writes_whole_row), Cin 64 and 96 by tap.
 void build_row_avx2(const PatchSource<float>& s, int64_t r, float* __restrict__ row, TapOrder& order) {
   switch (s.cin) {
     case 64: return build_row_by_tap<8>(s, r, order, row);
     case 96: return build_row_by_tap<12>(s, r, order, row);
     case 3: return build_row<float, 3>(s, r, row);
-    case 4: return build_row<float, 4>(s, r, row);
+    case 4: return build_row_4(s, r, row);
     default: return build_row<float>(s, r, row);
   }
 }
