@@ -29,10 +29,10 @@
 //   rounded to bf16 and the GEMM accumulates in fp32. On a CPU with AVX512-BF16 and no AMX the
 //   GEMM is ours (panel_gemm.h) and writes its fp32 sums; elsewhere it is oneDNN's, whose result
 //   is rounded to bf16 once more before it is widened into the float32 output (ATen's CPU mm has
-//   no bf16 -> fp32 form). Either way out carries ~2^-8 relative error per layer. Layers on the features-first path
-//   (4 Cout <= Cin, e.g. 64 -> 3) ignore the flag and stay fp32. Positions, geometry and
-//   search are untouched by it. It has no backward: autograd refuses to differentiate a
-//   bf16 apply (pipeline/ops/registration.py); train in fp32.
+//   no bf16 -> fp32 form). Either way out carries ~2^-8 relative error per layer. Layers on the
+//   features-first path (4 Cout <= Cin, e.g. 64 -> 3) ignore the flag and stay fp32.
+//   Positions, geometry and search are untouched by it. It has no backward: autograd refuses
+//   to differentiate a bf16 apply (pipeline/ops/registration.py); train in fp32.
 // lfcc::cconv_apply_backward(grad_out, <the same inputs but bf16>, output_mask[3])
 //   -> grad_filters, grad_inp_features, grad_corner_weight (undefined where not asked).
 //

@@ -353,19 +353,13 @@ bool has_amx_bf16() {
   }();
   return cpu;
 }
-#endif
 
 // Whether the bf16 forward runs as the fp32 one does, each L2-sized block of bf16 rows multiplied
 // where it was built by panel_gemm_bf16 (AVX512-BF16 without AMX; Cin 64 or 96, Cout % 16 == 0).
 bool bf16_panels(const ApplyInputs& in) {
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
   return panel_gemm_bf16_supported() && !has_amx_bf16() && writes_whole_row(in.cin) && in.cout % 16 == 0;
-#else
-  return false;
-#endif
 }
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 // The bf16 forward on bf16_panels: W packed once, blocks of rows in parallel, no patch in memory.
 void apply_forward_bf16_panels(const ApplyInputs& in, at::Tensor& out) {
   const int64_t KC = in.taps * in.cin;
