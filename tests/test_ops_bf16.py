@@ -1,5 +1,6 @@
 """model.precision=bf16 (the apply op's GEMMs on bf16 operands, csrc/cconv/cconv.h) and model.chunk_queries
 (search, geometry and convolution per chunk of fluid particles, pipeline/model/cconv_net.py)."""
+import dataclasses
 import warnings
 
 import pytest
@@ -13,7 +14,7 @@ from pipeline.errors import ConfigError
 from pipeline.model import integrate
 from pipeline.model.cconv_net import ChunkedGeometry, CConvNet
 from pipeline.model.factory import build_model
-from pipeline.ops import _ext, cconv_apply, cconv_geometry, radius_search
+from pipeline.ops import ConvOptions, _ext, cconv_apply, cconv_geometry, radius_search
 from pipeline.ops.options import Bf16BackwardError
 from pipeline.train import checkpoint
 
@@ -30,10 +31,11 @@ def native_bf16(monkeypatch):
     monkeypatch.setattr(cconv, "bf16_supported", lambda: True)
 
 
-def sample(cin: int, cout: int, seed: int = 0):
+def sample(cin: int, cout: int, seed: int = 0, interpolation: str = "linear"):
     g = torch.Generator().manual_seed(seed)
     inp, out = torch.rand(400, 3, generator=g), torch.rand(250, 3, generator=g)
-    geo = cconv_geometry(inp, out, 0.5, radius_search(inp, out, 0.25))
+    options = dataclasses.replace(ConvOptions(), interpolation=interpolation)
+    geo = cconv_geometry(inp, out, 0.5, radius_search(inp, out, 0.25), options)
     filters = (torch.rand(4, 4, 4, cin, cout, generator=g) - 0.5) * 0.1
     return filters, torch.randn(400, cin, generator=g), geo
 
@@ -43,9 +45,11 @@ def apply(filters, feats, geo, bf16: bool):
     return OPS.cconv_apply(filters, feats, geo.corner_index, geo.corner_weight, nb.index, nb.row_splits, bf16)
 
 
-@pytest.mark.parametrize("cin, cout", [(4, 32), (96, 64), (64, 64)])
-def test_bf16_apply_agrees_with_fp32_to_bf16_tolerance(cin, cout):
-    filters, feats, geo = sample(cin, cout)
+# rows of 64 and 96 channels are sorted by tap (8 taps per pair, 1 (nearest), or zero weights (linear_border))
+@pytest.mark.parametrize("cin, cout, interpolation", [(4, 32, "linear"), (96, 64, "linear"), (64, 64, "linear"),
+                                                      (64, 32, "nearest"), (96, 32, "linear_border")])
+def test_bf16_apply_agrees_with_fp32_to_bf16_tolerance(cin, cout, interpolation):
+    filters, feats, geo = sample(cin, cout, interpolation=interpolation)
     fp32, bf16 = apply(filters, feats, geo, False), apply(filters, feats, geo, True)
     assert bf16.dtype == torch.float32 and bf16.shape == fp32.shape
     err = float((bf16 - fp32).abs().max() / fp32.abs().max())

@@ -129,11 +129,13 @@ def apply_and_grads(filters, feats, geo):
 
 
 # float32 layers whose Cout and taps*Cin are multiples of 16 run on csrc/cconv/panel_gemm.h's tiles where the
-# CPU has AVX2; n_out 7 and 101 leave partial register tiles and a partial last block; Cout 3 from 12 or 64
-# channels runs features first (its float32 gather in SSE), with 8 taps per pair or 1 (nearest)
+# CPU has AVX2, their rows of 64 and 96 channels sorted by tap (with 8 taps per pair, 1 (nearest), or zero
+# weights (linear_border)) and those of 4 channels in SSE; n_out 7 and 101 leave partial register tiles and a
+# partial last block; Cout 3 from 12 or 64 channels runs features first (its float32 gather in SSE)
 @pytest.mark.parametrize("cin, cout, interpolation", [(8, 16, "linear"), (64, 64, "linear"), (96, 32, "linear"),
-                                                      (5, 16, "linear"), (64, 24, "linear"), (64, 3, "linear"),
-                                                      (12, 3, "nearest")])
+                                                      (64, 16, "nearest"), (96, 32, "linear_border"),
+                                                      (4, 32, "linear"), (5, 16, "linear"), (64, 24, "linear"),
+                                                      (64, 3, "linear"), (12, 3, "nearest")])
 @pytest.mark.parametrize("n_out", [7, 101])
 def test_float32_apply_and_its_gradients_match_float64(cin, cout, interpolation, n_out):
     g = torch.Generator().manual_seed(cin + n_out)
