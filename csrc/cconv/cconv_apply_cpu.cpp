@@ -112,8 +112,18 @@ inline void build_row(const PatchSource<T>& s, int64_t r, T* __restrict__ row) {
   }
 }
 
-// y = x rounded to bf16 (to nearest even), 16 at a time where the CPU has AVX512-BF16 (which
-// flushes denormal inputs, |x| < 1.2e-38, to zero)
+// Whether the CPU rounds to bf16 itself (AVX512-BF16's vcvtneps2bf16, which flushes denormal
+// inputs, |x| < 1.2e-38, to zero), as round_to_bf16 and the tap-ordered bf16 rows do.
+bool native_bf16_rounding() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  static const bool cpu = __builtin_cpu_supports("avx512bf16");
+  return cpu;
+#else
+  return false;
+#endif
+}
+
+// y = x rounded to bf16 (to nearest even), 16 at a time where native_bf16_rounding
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 __attribute__((target("avx512f,avx512bf16"))) void round_to_bf16_avx512(const float* x, c10::BFloat16* y, int64_t n) {
   int64_t k = 0;
@@ -124,8 +134,7 @@ __attribute__((target("avx512f,avx512bf16"))) void round_to_bf16_avx512(const fl
 #endif
 void round_to_bf16(const float* x, c10::BFloat16* y, int64_t n) {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  static const bool native = __builtin_cpu_supports("avx512bf16");
-  if (native) return round_to_bf16_avx512(x, y, n);
+  if (native_bf16_rounding()) return round_to_bf16_avx512(x, y, n);
 #endif
   for (int64_t k = 0; k < n; ++k) y[k] = c10::BFloat16(x[k]);
 }
@@ -303,11 +312,7 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
   const auto W = in.W2d.to(at::kBFloat16);
   const PatchSource<float> src(in);
   const bool fast_rows = panel_gemm_supported();
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  const bool native_rows = fast_rows && writes_whole_row(in.cin) && __builtin_cpu_supports("avx512bf16");
-#else
-  const bool native_rows = false;
-#endif
+  const bool native_rows = fast_rows && writes_whole_row(in.cin) && native_bf16_rounding();
   auto patch = at::empty({B, KC}, W.options());
   c10::BFloat16* P = patch.data_ptr<c10::BFloat16>();
   for (int64_t r0 = 0; r0 < in.num_out; r0 += B) {

@@ -220,6 +220,15 @@ void panel_gemm_bf16(const c10::BFloat16*, int64_t, const c10::BFloat16*, int64_
 
 namespace {
 
+// fn(m0, rows) over M rows in parallel, split only between whole register tiles of `tile` rows: a
+// row's bits do not depend on the split
+template <typename Fn>
+void parallel_over_tiles(int64_t M, int64_t tile, const Fn& fn) {
+  at::parallel_for(0, (M + tile - 1) / tile, 1, [&](int64_t t0, int64_t t1) {
+    fn(t0 * tile, std::min(M, t1 * tile) - t0 * tile);
+  });
+}
+
 at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::optional<at::Tensor>& c, bool avx512) {
   TORCH_CHECK(panel_gemm_supported(), "lfcc::panel_mm needs an x86-64 CPU with AVX2 and FMA (and ATEN_CPU_CAPABILITY other than default)");
   TORCH_CHECK(a.dim() == 2 && b.dim() == 2 && a.size(1) == b.size(0), "panel_mm takes a [M, K] and b [K, N], got ",
@@ -233,11 +242,8 @@ at::Tensor panel_mm_cpu(const at::Tensor& a, const at::Tensor& b, const std::opt
   if (c) out.copy_(*c);
   if (M == 0 || N == 0) return out;
   if (K == 0) return c ? out : out.zero_();
-  // in parallel over whole register tiles of rows: a row's bits do not depend on the split
   const at::Tensor panels = pack_panels(b);
-  const int64_t tile = panel_tile_rows();
-  at::parallel_for(0, (M + tile - 1) / tile, 1, [&](int64_t t0, int64_t t1) {
-    const int64_t m0 = t0 * tile, rows = std::min(M, t1 * tile) - m0;
+  parallel_over_tiles(M, panel_tile_rows(), [&](int64_t m0, int64_t rows) {
     panel_gemm(a.data_ptr<float>() + m0 * a.stride(0), a.stride(0), a.stride(1), panels.data_ptr<float>(), K, N,
                out.data_ptr<float>() + m0 * N, N, rows, c.has_value(), avx512);
   });
@@ -259,8 +265,7 @@ at::Tensor panel_mm_bf16_cpu(const at::Tensor& a, const at::Tensor& b) {
   if (rows.stride(1) != 1) rows = rows.contiguous();
   const int64_t lda = rows.stride(0);
   const at::Tensor panels = pack_panels_bf16(b);
-  at::parallel_for(0, (M + kTileRows512 - 1) / kTileRows512, 1, [&](int64_t t0, int64_t t1) {
-    const int64_t m0 = t0 * kTileRows512, count = std::min(M, t1 * kTileRows512) - m0;
+  parallel_over_tiles(M, kTileRows512, [&](int64_t m0, int64_t count) {
     panel_gemm_bf16(rows.data_ptr<c10::BFloat16>() + m0 * lda, lda, panels.data_ptr<c10::BFloat16>(), K, N,
                     out.data_ptr<float>() + m0 * N, N, count);
   });

@@ -164,8 +164,8 @@ def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
     """The frame's GEMMs alone: for each convolution, [Nq, taps*Cin] @ [taps*Cin, Cout] on random operands as
     one large multithreaded call, in fp32 and in bf16 (what the apply op's blocks add up to, without building a
     patch), summed: per layer the faster of torch.mm (MKL in fp32, oneDNN in bf16) and our register tiles, which
-    the frame's layers use (fp32; bf16 with AVX512-BF16 and no AMX). No bf16 floor where the CPU has no native bf16: emulated GEMMs are
-    ~30x slower than fp32 and floor nothing."""
+    the frame's layers use (fp32; bf16 with AVX512-BF16 and no AMX). No bf16 floor where the CPU has no native
+    bf16: emulated GEMMs are ~30x slower than fp32 and floor nothing."""
     taps = math.prod(net.shape.kernel_size)
     floor = {}
     for name in precisions():
