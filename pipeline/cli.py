@@ -138,6 +138,7 @@ def _check_root(name: str, cfg) -> None:
 def _run_task(name: str, stage: Stage, cfg):
     """The stage on a validated config; a user's error becomes one line and its exit code."""
     from pipeline import config
+    from pipeline.allocator import keep_freed_memory
     from pipeline.errors import LfccError
 
     try:
@@ -146,6 +147,7 @@ def _run_task(name: str, stage: Stage, cfg):
         print(f"lfcc {name}: config error: {err}", file=sys.stderr)
         raise SystemExit(EXIT_CONFIG) from None
     module, func = stage.target.split(":")
+    keep_freed_memory()
     try:
         return getattr(importlib.import_module(module), func)(cfg)
     except LfccError as err:

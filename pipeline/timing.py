@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.allocator import freed_memory_kept
 from pipeline.paths import atomic_write_text
 
 
@@ -62,7 +63,7 @@ def machine() -> dict:
     """Where a timing was taken; the load average says whether the (shared) machine was quiet."""
     return {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
             "threads": torch.get_num_threads(), "cpus": os.cpu_count(),
-            "load_average": [round(x, 2) for x in os.getloadavg()]}
+            "load_average": [round(x, 2) for x in os.getloadavg()], "freed_memory_kept": freed_memory_kept()}
 
 
 def write_results(out: Path, name: str, result, table: str, run) -> Path:

@@ -325,7 +325,8 @@ def ratio3(x):
     return "–" if x is None else f"{x:.3f}"
 
 
-SCALE_CHILD = "from pipeline.bench.ops import scale_child; scale_child({args})"
+SCALE_CHILD = ("from pipeline.allocator import keep_freed_memory; keep_freed_memory(); "
+               "from pipeline.bench.ops import scale_child; scale_child({args})")  # the CLI's heap policy
 
 
 def memory_mib(key: str) -> float:
