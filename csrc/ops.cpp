@@ -39,10 +39,14 @@ TORCH_LIBRARY(lfcc, m) {
         "str interpolation, str mapping, bool align_corners, str window, bool normalize) -> "
         "(Tensor grad_inp_positions, Tensor grad_out_positions, Tensor grad_extents)");
   m.def("cconv_apply(Tensor filters, Tensor inp_features, Tensor corner_index, Tensor corner_weight, "
-        "Tensor neighbors_index, Tensor neighbors_row_splits, bool bf16=False) -> Tensor");
+        "Tensor neighbors_index, Tensor neighbors_row_splits, bool bf16=False, Tensor? tap_splits=None, "
+        "Tensor? tap_weight=None, Tensor? tap_neighbor=None) -> Tensor");
   m.def("cconv_apply_backward(Tensor grad_out, Tensor filters, Tensor inp_features, Tensor corner_index, "
-        "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask) -> "
+        "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask, "
+        "Tensor? tap_splits=None, Tensor? tap_weight=None, Tensor? tap_neighbor=None) -> "
         "(Tensor grad_filters, Tensor grad_inp_features, Tensor grad_corner_weight)");
+  m.def("cconv_tap_order(Tensor corner_index, Tensor corner_weight, Tensor neighbors_index, "
+        "Tensor neighbors_row_splits, int taps) -> (Tensor tap_splits, Tensor tap_weight, Tensor tap_neighbor)");
   m.def("panel_mm(Tensor a, Tensor b, Tensor? c=None, bool avx512=True) -> Tensor");  // cconv/panel_gemm.h
   m.def("panel_mm_bf16(Tensor a, Tensor b) -> Tensor");  // cconv/panel_gemm.h
   m.def("build_info() -> str", &build_info);

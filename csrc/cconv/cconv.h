@@ -33,8 +33,18 @@
 //   features-first path (4 Cout <= Cin, e.g. 64 -> 3) ignore the flag and stay fp32.
 //   Positions, geometry and search are untouched by it. It has no backward: autograd refuses
 //   to differentiate a bf16 apply (pipeline/ops/registration.py); train in fp32.
-// lfcc::cconv_apply_backward(grad_out, <the same inputs but bf16>, output_mask[3])
+//   tap_splits, tap_weight, tap_neighbor (optional, all three or none): cconv_tap_order's for this
+//   geometry. Float32 rows of 64 or 96 channels (AVX2) sum each tap's entries in order; given these, they
+//   read them instead of sorting each row again (the same sums, the same bits). Their values are
+//   trusted as corner_index's are: make them with cconv_tap_order from the same corner weights.
+// lfcc::cconv_apply_backward(grad_out, <the same inputs but bf16>, output_mask[3], <the tap order>)
 //   -> grad_filters, grad_inp_features, grad_corner_weight (undefined where not asked).
+// lfcc::cconv_tap_order(corner_index [P, C] int32, corner_weight [P, C] float32, neighbors_index,
+//     neighbors_row_splits, taps = kz*ky*kx)
+//   -> tap_splits [Nq, taps+1] int32, tap_weight [P*C] float32, tap_neighbor [P*C] int32: row q's entries
+//   (pair p, corner c) stably sorted by tap, kept in the row's span [rs[q]*C, rs[q+1]*C); tap t's are
+//   [rs[q]*C + tap_splits[q, t], rs[q]*C + tap_splits[q, t+1]), with their weights and neighbours. One
+//   sort per step for the layers sharing a geometry (pipeline.ops.with_tap_order); neighbours < 2^31.
 //
 // dtypes: float32 or float64, the same for positions, extents, features and filters.
 #pragma once

@@ -9,7 +9,8 @@
 // In fp32 on an AVX2 or AVX-512 CPU these GEMMs, and the features-first one, run on
 // panel_gemm.h's register tiles (blocks of whole tiles; patch rows padded by patch_stride against
 // L1 set conflicts); in float64 or elsewhere on at::mm (MKL). Where Cin is 64 or 96 a row's
-// entries are first sorted by tap (TapOrder), so each tap's sum is built in registers.
+// entries are first sorted by tap (TapOrder), so each tap's sum is built in registers; given
+// cconv_tap_order's tensors (one sort per geometry, shared by its layers) the rows read those instead.
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
@@ -30,6 +31,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <limits>
 #include <type_traits>
 #include <vector>
 
@@ -47,6 +49,7 @@ namespace {
 struct ApplyInputs {
   at::Tensor W2d, feat, cidx, cw, nbr, rs;
   int64_t num_out, cin, cout, taps, C;
+  at::Tensor tap_splits, tap_weight, tap_neighbor;  // cconv_tap_order's, or undefined
 };
 
 ApplyInputs check_apply(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
@@ -80,6 +83,27 @@ ApplyInputs check_apply(const at::Tensor& filters, const at::Tensor& inp_feature
           corner_index.size(1)};
 }
 
+// Attaches cconv_tap_order's tensors (all three or none) after checking they fit the geometry's shapes.
+void attach_tap_order(ApplyInputs& in, const c10::optional<at::Tensor>& tap_splits,
+                      const c10::optional<at::Tensor>& tap_weight, const c10::optional<at::Tensor>& tap_neighbor) {
+  const int given = tap_splits.has_value() + tap_weight.has_value() + tap_neighbor.has_value();
+  if (given == 0) return;
+  TORCH_CHECK(given == 3, "tap_splits, tap_weight and tap_neighbor come together (cconv_tap_order's three outputs)");
+  TORCH_CHECK(in.cw.scalar_type() == at::kFloat, "a tap order serves float32 corner weights; got ",
+              in.cw.scalar_type());
+  const int64_t E = in.cidx.numel();
+  TORCH_CHECK(tap_splits->scalar_type() == at::kInt && tap_splits->dim() == 2 && tap_splits->size(0) == in.num_out &&
+                  tap_splits->size(1) == in.taps + 1,
+              "tap_splits must be int32 [Nq, taps + 1] = [", in.num_out, ", ", in.taps + 1, "]");
+  TORCH_CHECK(tap_weight->scalar_type() == at::kFloat && tap_weight->dim() == 1 && tap_weight->size(0) == E,
+              "tap_weight must be float32 [P * C] = [", E, "]");
+  TORCH_CHECK(tap_neighbor->scalar_type() == at::kInt && tap_neighbor->dim() == 1 && tap_neighbor->size(0) == E,
+              "tap_neighbor must be int32 [P * C] = [", E, "]");
+  in.tap_splits = tap_splits->contiguous();
+  in.tap_weight = tap_weight->contiguous();
+  in.tap_neighbor = tap_neighbor->contiguous();
+}
+
 int64_t rows_per_block(int64_t row_bytes) {
   return std::max<int64_t>(1, std::min<int64_t>(64, (int64_t(1) << 19) / std::max<int64_t>(row_bytes, 1)));
 }
@@ -91,9 +115,17 @@ struct PatchSource {
   const int32_t* cidx;
   const T *cw, *feat;
   int64_t cin, C, taps;
+  // the entries in tap order (cconv_tap_order), or nullptr: each row then sorts its own
+  const int32_t *tap_splits = nullptr, *tap_neighbor = nullptr;
+  const float* tap_weight = nullptr;
   explicit PatchSource(const ApplyInputs& in)
       : rs(in.rs.data_ptr<int64_t>()), nbr(in.nbr.data_ptr<int64_t>()), cidx(in.cidx.data_ptr<int32_t>()),
-        cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C), taps(in.taps) {}
+        cw(in.cw.data_ptr<T>()), feat(in.feat.data_ptr<T>()), cin(in.cin), C(in.C), taps(in.taps) {
+    if (!in.tap_splits.defined()) return;
+    tap_splits = in.tap_splits.data_ptr<int32_t>();
+    tap_weight = in.tap_weight.data_ptr<float>();
+    tap_neighbor = in.tap_neighbor.data_ptr<int32_t>();
+  }
 };
 
 // row r of the im2col matrix, added into `row` (zeroed by the caller); Cin > 0: a compile-time
@@ -139,40 +171,60 @@ void round_to_bf16(const float* x, c10::BFloat16* y, int64_t n) {
   for (int64_t k = 0; k < n; ++k) y[k] = c10::BFloat16(x[k]);
 }
 
-// A patch row's (pair, corner) entries grouped by tap, in (pair, corner) order within a tap (a
-// stable counting sort), so that each tap's sum stays in registers and is stored once: adding
-// every entry into the row in memory instead made ~2 cycles of load, FMA and store per 8 floats
-// (the row is 16 or 24 KiB, beside the neighbours' features in L1). The sums run in the same
-// order either way, so a row gets the same bits.
-struct TapOrder {
-  std::vector<int32_t> begin, next;  // tap t's entries: [begin[t], begin[t + 1])
-  std::vector<float> w;
-  std::vector<const float*> f;
+// A patch row's (pair, corner) entries grouped by tap: tap t's are [begin[t], begin[t + 1]) of w
+// (their weights) and nbr (their neighbours), so that each tap's sum stays in registers and is stored
+// once: adding every entry into the row in memory instead made ~2 cycles of load, FMA and store per 8
+// floats (the row is 16 or 24 KiB, beside the neighbours' features in L1).
+struct TapRow {
+  const int32_t* begin;
+  const float* w;
+  const int32_t* nbr;
+};
 
-  void sort(const PatchSource<float>& s, int64_t r) {
-    const int64_t p0 = s.rs[r], np = s.rs[r + 1] - p0, C = s.C, n = np * C, cin = s.cin;
-    const int32_t* __restrict__ ci = s.cidx + p0 * C;
-    const float* __restrict__ cw = s.cw + p0 * C;
-    const int64_t* __restrict__ nbr = s.nbr + p0;
-    begin.assign(s.taps + 1, 0);
-    int32_t* __restrict__ b = begin.data();
-    for (int64_t e = 0; e < n; ++e) ++b[ci[e] + 1];
-    for (int64_t t = 0; t < s.taps; ++t) b[t + 1] += b[t];
-    next.assign(begin.begin(), begin.end() - 1);
-    w.resize(n);
-    f.resize(n);
-    int32_t* __restrict__ nx = next.data();
-    float* __restrict__ wd = w.data();
-    const float** __restrict__ fd = f.data();
-    for (int64_t p = 0; p < np; ++p) {
-      const float* fp = s.feat + nbr[p] * cin;
-      for (int64_t l = 0; l < cin; l += 16) __builtin_prefetch(fp + l);
-      for (int64_t c = 0; c < C; ++c) {
-        const int32_t k = nx[ci[p * C + c]]++;
-        wd[k] = cw[p * C + c];
-        fd[k] = fp;
-      }
+// Row r's entries sorted by tap into begin [taps + 1], w and nbr [the row's pairs * C]: a stable
+// counting sort, so a tap's entries keep their (pair, corner) order and its sum the bits of build_row's.
+// next: scratch of taps entries. Src: rs, nbr, cidx, cw (float32), C and taps, as PatchSource has them.
+template <typename Src>
+void sort_row_by_tap(const Src& s, int64_t r, int32_t* __restrict__ b, int32_t* __restrict__ nx,
+                     float* __restrict__ wd, int32_t* __restrict__ nd) {
+  const int64_t p0 = s.rs[r], np = s.rs[r + 1] - p0, C = s.C, n = np * C;
+  const int32_t* __restrict__ ci = s.cidx + p0 * C;
+  const float* __restrict__ cw = s.cw + p0 * C;
+  const int64_t* __restrict__ nbr = s.nbr + p0;
+  std::fill(b, b + s.taps + 1, 0);
+  bool in_range = true;
+  for (int64_t e = 0; e < n; ++e) in_range &= uint32_t(ci[e]) < uint32_t(s.taps);
+  TORCH_CHECK(in_range, "corner_index must lie in [0, taps) = [0, ", s.taps, "): a geometry of another kernel_size?");
+  for (int64_t e = 0; e < n; ++e) ++b[ci[e] + 1];
+  for (int64_t t = 0; t < s.taps; ++t) b[t + 1] += b[t];
+  std::copy(b, b + s.taps, nx);
+  for (int64_t p = 0; p < np; ++p) {
+    for (int64_t c = 0; c < C; ++c) {
+      const int32_t k = nx[ci[p * C + c]]++;
+      wd[k] = cw[p * C + c];
+      nd[k] = int32_t(nbr[p]);
     }
+  }
+}
+
+// Row r's TapRow: cconv_tap_order's, else sorted into this scratch; the neighbours' features
+// prefetched for the sums that follow.
+struct TapOrder {
+  std::vector<int32_t> begin, next, nbr;
+  std::vector<float> w;
+
+  TapRow row(const PatchSource<float>& s, int64_t r) {
+    const int64_t p0 = s.rs[r];
+    for (int64_t p = p0; p < s.rs[r + 1]; ++p)
+      for (int64_t l = 0; l < s.cin; l += 16) __builtin_prefetch(s.feat + s.nbr[p] * s.cin + l);
+    if (s.tap_splits) return {s.tap_splits + r * (s.taps + 1), s.tap_weight + p0 * s.C, s.tap_neighbor + p0 * s.C};
+    const int64_t n = (s.rs[r + 1] - p0) * s.C;
+    begin.resize(s.taps + 1);
+    next.resize(s.taps);
+    w.resize(n);
+    nbr.resize(n);
+    sort_row_by_tap(s, r, begin.data(), next.data(), w.data(), nbr.data());
+    return {begin.data(), w.data(), nbr.data()};
   }
 };
 
@@ -180,14 +232,15 @@ struct TapOrder {
 bool writes_whole_row(int64_t cin) { return cin == 64 || cin == 96; }
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-// acc = tap t's sum over its entries (sorted by TapOrder), Cin = 8 * V
+// acc = tap t's sum over its entries, Cin = 8 * V
 template <int V>
-__attribute__((target("avx2,fma"), always_inline)) inline void tap_sum(const TapOrder& order, int64_t t, __m256* acc) {
+__attribute__((target("avx2,fma"), always_inline)) inline void tap_sum(const TapRow& tr, const float* feat, int64_t t,
+                                                                       __m256* acc) {
 #pragma GCC unroll 16
   for (int v = 0; v < V; ++v) acc[v] = _mm256_setzero_ps();
-  for (int32_t k = order.begin[t]; k < order.begin[t + 1]; ++k) {
-    const __m256 w = _mm256_set1_ps(order.w[k]);
-    const float* __restrict__ f = order.f[k];
+  for (int32_t k = tr.begin[t]; k < tr.begin[t + 1]; ++k) {
+    const __m256 w = _mm256_set1_ps(tr.w[k]);
+    const float* __restrict__ f = feat + int64_t(tr.nbr[k]) * (8 * V);
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v) acc[v] = _mm256_fmadd_ps(w, _mm256_loadu_ps(f + 8 * v), acc[v]);
   }
@@ -197,10 +250,10 @@ __attribute__((target("avx2,fma"), always_inline)) inline void tap_sum(const Tap
 template <int V>
 __attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<float>& s, int64_t r, TapOrder& order,
                                                           float* __restrict__ row) {
-  order.sort(s, r);
+  const TapRow tr = order.row(s, r);
   for (int64_t t = 0; t < s.taps; ++t) {
     __m256 acc[V];
-    tap_sum<V>(order, t, acc);
+    tap_sum<V>(tr, s.feat, t, acc);
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v) _mm256_storeu_ps(row + (t * V + v) * 8, acc[v]);
   }
@@ -211,10 +264,10 @@ __attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<floa
 template <int V>
 __attribute__((target("avx2,fma,avx512f,avx512vl,avx512bf16"))) void build_row_by_tap_bf16(
     const PatchSource<float>& s, int64_t r, TapOrder& order, c10::BFloat16* __restrict__ row) {
-  order.sort(s, r);
+  const TapRow tr = order.row(s, r);
   for (int64_t t = 0; t < s.taps; ++t) {
     __m256 acc[V];
-    tap_sum<V>(order, t, acc);
+    tap_sum<V>(tr, s.feat, t, acc);
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v)
       _mm_storeu_si128(reinterpret_cast<__m128i*>(row + (t * V + v) * 8), reinterpret_cast<__m128i>(_mm256_cvtneps_pbh(acc[v])));
@@ -634,9 +687,11 @@ bool features_first(const ApplyInputs& in) { return 4 * in.cout <= in.cin; }
 
 at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                            const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
-                           const at::Tensor& neighbors_row_splits, bool bf16) {
-  const auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index,
-                              neighbors_row_splits);
+                           const at::Tensor& neighbors_row_splits, bool bf16,
+                           const c10::optional<at::Tensor>& tap_splits, const c10::optional<at::Tensor>& tap_weight,
+                           const c10::optional<at::Tensor>& tap_neighbor) {
+  auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits);
+  attach_tap_order(in, tap_splits, tap_weight, tap_neighbor);
   TORCH_CHECK(!bf16 || filters.scalar_type() == at::kFloat, "bf16=True takes float32 filters, features and "
               "corner weights (it rounds them for the GEMMs); got ", filters.scalar_type());
   auto out = at::empty({in.num_out, in.cout}, filters.options());
@@ -661,9 +716,10 @@ at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_feat
 std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
     const at::Tensor& grad_out, const at::Tensor& filters, const at::Tensor& inp_features,
     const at::Tensor& corner_index, const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
-    const at::Tensor& neighbors_row_splits, std::array<bool, 3> output_mask) {
-  const auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index,
-                              neighbors_row_splits);
+    const at::Tensor& neighbors_row_splits, std::array<bool, 3> output_mask, const c10::optional<at::Tensor>& tap_splits,
+    const c10::optional<at::Tensor>& tap_weight, const c10::optional<at::Tensor>& tap_neighbor) {
+  auto in = check_apply(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits);
+  attach_tap_order(in, tap_splits, tap_weight, tap_neighbor);
   TORCH_CHECK(grad_out.dim() == 2 && grad_out.size(0) == in.num_out && grad_out.size(1) == in.cout,
               "grad_out must be [Nq, Cout]");
   const auto gout = grad_out.detach().to(filters.scalar_type()).contiguous();
@@ -678,9 +734,48 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
   return {gW, gF, gCW};
 }
 
+// Every row's entries in tap order (sort_row_by_tap), for applies on this geometry to share.
+std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_tap_order_cpu(const at::Tensor& corner_index,
+                                                                   const at::Tensor& corner_weight,
+                                                                   const at::Tensor& neighbors_index,
+                                                                   const at::Tensor& neighbors_row_splits, int64_t taps) {
+  TORCH_CHECK(taps >= 1, "taps must be >= 1 (kz * ky * kx), got ", taps);
+  TORCH_CHECK(corner_index.scalar_type() == at::kInt, "corner_index must be int32");
+  TORCH_CHECK(corner_weight.scalar_type() == at::kFloat, "a tap order serves float32 corner weights; got ",
+              corner_weight.scalar_type());
+  const int64_t P = neighbors_index.size(0);
+  TORCH_CHECK(corner_index.dim() == 2 && corner_index.size(0) == P && corner_weight.sizes() == corner_index.sizes(),
+              "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)");
+  const int64_t nq = neighbors_row_splits.size(0) - 1;
+  TORCH_CHECK(nq >= 0, "neighbors_row_splits must have num_out + 1 entries");
+  check_neighbors(neighbors_index, neighbors_row_splits, std::numeric_limits<int32_t>::max(), nq);
+  const auto cidx = corner_index.contiguous();
+  const auto cw = corner_weight.contiguous();
+  struct {
+    const int64_t *rs, *nbr;
+    const int32_t* cidx;
+    const float* cw;
+    int64_t C, taps;
+  } src{neighbors_row_splits.data_ptr<int64_t>(), neighbors_index.data_ptr<int64_t>(), cidx.data_ptr<int32_t>(),
+        cw.data_ptr<float>(), corner_index.size(1), taps};
+  auto splits = at::empty({nq, taps + 1}, cidx.options());
+  auto weight = at::empty({cidx.numel()}, cw.options());
+  auto neighbor = at::empty({cidx.numel()}, cidx.options());
+  at::parallel_for(0, nq, 64, [&](int64_t b, int64_t e) {
+    std::vector<int32_t> next(taps);
+    for (int64_t r = b; r < e; ++r) {
+      const int64_t e0 = src.rs[r] * src.C;
+      sort_row_by_tap(src, r, splits.data_ptr<int32_t>() + r * (taps + 1), next.data(),
+                      weight.data_ptr<float>() + e0, neighbor.data_ptr<int32_t>() + e0);
+    }
+  });
+  return {splits, weight, neighbor};
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(lfcc, CPU, m) {
+  m.impl("cconv_tap_order", &cconv_tap_order_cpu);
   m.impl("cconv_apply", &cconv_apply_cpu);
   m.impl("cconv_apply_backward", &cconv_apply_backward_cpu);
 }

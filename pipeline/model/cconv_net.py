@@ -15,7 +15,8 @@ import torch
 from torch import nn
 
 from pipeline.config import ModelConfig
-from pipeline.ops import ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search
+from pipeline.ops import (ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search,
+                          with_tap_order)
 
 
 def conv_options(shape: ModelConfig) -> dict:
@@ -136,8 +137,10 @@ class CConvNet(nn.Module):
                 return ChunkedGeometry(inp, pos, self.shape.extent, opts, self.backend, self.shape.chunk_queries)
             return StepGeometry(chunked(pos), chunked(box))
         nb_fluid, nb_box = self.neighbor_search(pos, box)
-        return StepGeometry(cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend),
-                            cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
+        fluid = cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend)
+        if self.backend != "torch":  # sorted once for conv1 and conv2 (and their backward)
+            fluid = with_tap_order(fluid, opts)
+        return StepGeometry(fluid, cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
 
     def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None):
         g = geometry or self.geometry(pos, box)

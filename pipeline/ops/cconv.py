@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from pipeline.ops import _ext, torch_impl
-from pipeline.ops.options import ConvOptions, Geometry, Neighbors
+from pipeline.ops.options import ConvOptions, Geometry, Neighbors, TapOrder
 
 _warned_devices: set[str] = set()
 PRECISIONS = ("fp32", "bf16")
@@ -196,6 +196,25 @@ def cconv_geometry(inp_positions: torch.Tensor, out_positions: torch.Tensor, ext
     return Geometry(neighbors, cidx, cw)
 
 
+def with_tap_order(geometry: Geometry, options: ConvOptions = ConvOptions()) -> Geometry:
+    """The geometry with its entries sorted by tap once (TapOrder), for several compiled float32 applies of
+    64 or 96 input channels to share (each sorts them itself otherwise: the same sums, the same bits).
+    Unchanged where the compiled kernels do not run or the weights are not float32."""
+    cw = geometry.corner_weight
+    if cw.dtype != torch.float32 or cw.device.type != "cpu":
+        return geometry
+    _ext.load()
+    nb, (kz, ky, kx) = geometry.neighbors, options.kernel_size
+    splits, weight, neighbor = torch.ops.lfcc.cconv_tap_order(geometry.corner_index, cw.detach(), nb.index,
+                                                              nb.row_splits, kz * ky * kx)
+    return geometry._replace(tap_order=TapOrder(splits, weight, neighbor, cw, cw._version))
+
+
+def _tap_order_args(geometry: Geometry) -> tuple:
+    order = geometry.tap_order
+    return (order.splits, order.weight, order.neighbor) if order and order.serves(geometry.corner_weight) else ()
+
+
 def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geometry,
                 backend: str = "auto", precision: str = "fp32") -> torch.Tensor:
     """out[q] = sum over q's pairs and taps of weight * W[tap]^T f[neighbour]; filters [kz, ky, kx, Cin, Cout].
@@ -218,7 +237,7 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
         raise TypeError(f"precision='bf16' takes float32 filters and features, got {filters.dtype}")
     if _use_compiled(filters, backend):
         return torch.ops.lfcc.cconv_apply(filters, inp_features, geometry.corner_index, geometry.corner_weight,
-                                          nbr.index, nbr.row_splits, bf16)
+                                          nbr.index, nbr.row_splits, bf16, *_tap_order_args(geometry))
     return torch_impl.cconv_apply(filters, inp_features, geometry, bf16)
 
 

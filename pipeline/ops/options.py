@@ -62,9 +62,25 @@ class Neighbors(NamedTuple):
         return csr_rows(self.counts)
 
 
+class TapOrder(NamedTuple):
+    """A geometry's (pair, corner) entries in tap order within each row (lfcc::cconv_tap_order), which the
+    compiled float32 applies of 64 and 96 channels would otherwise sort per call. It serves only the
+    corner_weight tensor it was made from, at the version it had then (`made_from`, `version`)."""
+
+    splits: torch.Tensor  # [M, taps + 1] int32: row q's tap t entries are [splits[q, t], splits[q, t + 1])
+    weight: torch.Tensor  # [P * C] float32, offset by row q's first entry (row_splits[q] * C)
+    neighbor: torch.Tensor  # [P * C] int32
+    made_from: torch.Tensor
+    version: int
+
+    def serves(self, corner_weight: torch.Tensor) -> bool:
+        return corner_weight is self.made_from and corner_weight._version == self.version
+
+
 class Geometry(NamedTuple):
     """Per-pair filter taps and weights (window, interpolation, normalisation folded in)."""
 
     neighbors: Neighbors
     corner_index: torch.Tensor  # [P, C] int32
     corner_weight: torch.Tensor  # [P, C]
+    tap_order: TapOrder | None = None  # with_tap_order's, shared by the layers on this geometry

@@ -103,10 +103,42 @@ def _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neig
     _check_csr(neighbors_index, neighbors_row_splits, neighbors_row_splits.shape[0] - 1)
 
 
+def _check_tap_order(corner_index, neighbors_row_splits, tap_splits, tap_weight, tap_neighbor) -> None:
+    given = sum(t is not None for t in (tap_splits, tap_weight, tap_neighbor))
+    if given == 0:
+        return
+    torch._check(given == 3, lambda: "tap_splits, tap_weight and tap_neighbor come together (cconv_tap_order's "
+                 "three outputs)")
+    E = corner_index.numel()
+    torch._check(tap_splits.dtype == torch.int32 and tap_splits.dim() == 2
+                 and tap_splits.shape[0] == neighbors_row_splits.shape[0] - 1,
+                 lambda: "tap_splits must be int32 [Nq, taps + 1]")
+    torch._check(tap_weight.dtype == torch.float32 and tap_weight.shape == (E,),
+                 lambda: f"tap_weight must be float32 [P * C] = [{E}]")
+    torch._check(tap_neighbor.dtype == torch.int32 and tap_neighbor.shape == (E,),
+                 lambda: f"tap_neighbor must be int32 [P * C] = [{E}]")
+
+
+@torch.library.register_fake("lfcc::cconv_tap_order")
+def _tap_order_fake(corner_index, corner_weight, neighbors_index, neighbors_row_splits, taps):
+    torch._check(taps >= 1, lambda: f"taps must be >= 1 (kz * ky * kx), got {taps}")
+    torch._check(corner_index.dtype == torch.int32, lambda: "corner_index must be int32")
+    torch._check(corner_weight.dtype == torch.float32,
+                 lambda: f"a tap order serves float32 corner weights; got {corner_weight.dtype}")
+    torch._check(corner_index.dim() == 2 and corner_index.shape[0] == neighbors_index.shape[0]
+                 and corner_weight.shape == corner_index.shape,
+                 lambda: "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)")
+    _check_csr(neighbors_index, neighbors_row_splits, neighbors_row_splits.shape[0] - 1)
+    E = corner_index.numel()
+    return (corner_index.new_empty((neighbors_row_splits.shape[0] - 1, taps + 1)), corner_weight.new_empty((E,)),
+            corner_index.new_empty((E,)))
+
+
 @torch.library.register_fake("lfcc::cconv_apply")
 def _apply_fake(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits,
-                bf16=False):
+                bf16=False, tap_splits=None, tap_weight=None, tap_neighbor=None):
     _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
+    _check_tap_order(corner_index, neighbors_row_splits, tap_splits, tap_weight, tap_neighbor)
     torch._check(not bf16 or filters.dtype == torch.float32,
                  lambda: "bf16=True takes float32 filters, features and corner weights")
     return filters.new_empty((neighbors_row_splits.shape[0] - 1, filters.shape[4]))
@@ -114,8 +146,9 @@ def _apply_fake(filters, inp_features, corner_index, corner_weight, neighbors_in
 
 @torch.library.register_fake("lfcc::cconv_apply_backward")
 def _apply_backward_fake(grad_out, filters, inp_features, corner_index, corner_weight, neighbors_index,
-                         neighbors_row_splits, output_mask):
+                         neighbors_row_splits, output_mask, tap_splits=None, tap_weight=None, tap_neighbor=None):
     _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
+    _check_tap_order(corner_index, neighbors_row_splits, tap_splits, tap_weight, tap_neighbor)
     torch._check(grad_out.dim() == 2 and grad_out.shape[0] == neighbors_row_splits.shape[0] - 1
                  and grad_out.shape[1] == filters.shape[4], lambda: "grad_out must be [Nq, Cout]")
     return (
@@ -163,23 +196,27 @@ def _geometry_backward(ctx, grad_corner_weight, grad_corner_index):
 torch.library.register_autograd("lfcc::cconv_geometry", _geometry_backward, setup_context=_geometry_setup)
 
 
+_APPLY_INPUTS = 10  # the schema's: six tensors, bf16, the three tensors of a tap order
+
+
 def _apply_setup(ctx, inputs, output):
-    *tensors, bf16 = inputs if len(inputs) == 7 else (*inputs, False)
-    ctx.save_for_backward(*tensors)
-    ctx.bf16 = bool(bf16)
+    tap_order = [t for t in inputs[7:] if t is not None]
+    ctx.save_for_backward(*inputs[:6], *tap_order)
+    ctx.bf16 = len(inputs) > 6 and bool(inputs[6])
 
 
 def _apply_backward(ctx, grad_out):
-    filters, feats, cidx, cw, nbr, rs = ctx.saved_tensors
+    filters, feats, cidx, cw, nbr, rs, *tap_order = ctx.saved_tensors
     need = ctx.needs_input_grad
     mask = [bool(need[0]), bool(need[1]), bool(need[3])]
     if not any(mask):
-        return (None,) * 7
+        return (None,) * _APPLY_INPUTS
     if ctx.bf16:  # inference-only: a gradient of rounded GEMMs is not what training should follow
         raise Bf16BackwardError("lfcc::cconv_apply with bf16=True has no backward: train and take gradients in "
                                 "fp32 (model.precision=fp32); bf16 is for eval, rollout and sweeps")
-    g_w, g_f, g_cw = lib.cconv_apply_backward(grad_out.contiguous(), filters, feats, cidx, cw, nbr, rs, mask)
-    return g_w, g_f, None, g_cw, None, None, None
+    g_w, g_f, g_cw = lib.cconv_apply_backward(grad_out.contiguous(), filters, feats, cidx, cw, nbr, rs, mask,
+                                              *tap_order)
+    return (g_w, g_f, None, g_cw) + (None,) * (_APPLY_INPUTS - 4)
 
 
 torch.library.register_autograd("lfcc::cconv_apply", _apply_backward, setup_context=_apply_setup)
