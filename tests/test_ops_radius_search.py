@@ -1,4 +1,8 @@
 """radius_search against brute force, including the awkward cases."""
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -134,3 +138,34 @@ def test_bad_input_is_rejected_clearly(bad, message):
     args.update(bad)
     with pytest.raises((ValueError, TypeError), match=message):
         radius_search(**args)
+
+
+def searches_of_awkward_scenes() -> dict:
+    """float32 searches whose candidate runs have every length mod 8, with duplicates of the queries
+    (the self test), lattice pairs at exactly the radius and a far cluster."""
+    g = torch.Generator().manual_seed(3)
+    blob = torch.rand(700, 3, generator=g)
+    axis = torch.arange(7, dtype=torch.float32) * 0.1
+    lattice = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    scenes = {"blob": (blob, torch.cat([blob[:50], torch.rand(40, 3, generator=g)]), 0.13),
+              "lattice": (lattice, lattice, 0.1),
+              "clustered": (torch.cat([blob * 0.05, blob[:9] + 3.0]), blob[:30] * 0.05, 0.02)}
+    return {(name, ignore): tuple(radius_search(p, q, r, ignore)) for name, (p, q, r) in scenes.items()
+            for ignore in (False, True)}
+
+
+def test_float32_vector_scan_gives_the_scalar_scans_pairs_order_and_bits(tmp_path):
+    """float32 candidates run 8 per AVX2 vector (csrc/radius_search/radius_search_cpu.cpp): the same rows,
+    in the same order, with the same squared distances as the scalar scan (ATEN_CPU_CAPABILITY=default)."""
+    ours = searches_of_awkward_scenes()
+    script = ("import sys, torch; sys.path.insert(0, sys.argv[2]); import test_ops_radius_search as t; "
+              "torch.save(t.searches_of_awkward_scenes(), sys.argv[1])")
+    env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
+    subprocess.run([sys.executable, "-c", script, str(tmp_path / "scalar.pt"), os.path.dirname(__file__)],
+                   env=env, check=True)
+    scalar = torch.load(tmp_path / "scalar.pt", weights_only=True)
+    assert scalar.keys() == ours.keys()
+    for key, result in ours.items():
+        assert result[0].numel() > 1 and result[1].numel() > 0, key
+        for a, b in zip(result, scalar[key]):
+            assert torch.equal(a, b), key

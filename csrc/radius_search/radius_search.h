@@ -15,8 +15,9 @@
 //
 // Method: points are counting-sorted into a uniform grid of cells of edge >= radius
 // (dense cell table when the box is small enough, else sorted keys and binary
-// search), so a query reads 9 runs of 3 consecutive cells (x fastest). One pass over
-// the candidates keeps each chunk's hits; the CSR lists are copied in after. Each row is
+// search), so a query reads 9 runs of 3 consecutive cells (x fastest); float32 on an AVX2 CPU
+// tests 8 candidates per vector with the same operations (the same pairs, order and bits). One
+// pass over the candidates keeps each chunk's hits; the CSR lists are copied in after. Each row is
 // computed independently, so the result does not depend on the thread count; a
 // row is ordered by cell, then by point index.
 #pragma once

@@ -7,7 +7,14 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <type_traits>
 #include <vector>
+
+#include "../cconv/cpu_kernels.h"
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#include <immintrin.h>
+#endif
 
 namespace lfcc {
 namespace {
@@ -62,12 +69,17 @@ class CellGrid {
     sorted_pts_.resize(3 * n);
     for (int64_t i = 0; i < n; ++i)
       for (int a = 0; a < 3; ++a) sorted_pts_[3 * i + a] = pts[order_[i] * 3 + a];
+    if (std::is_same<T, float>::value)  // by axis too, for scan_run_avx2 (8 floats of slack past the end)
+      for (int a = 0; a < 3; ++a) {
+        sorted_axis_[a].assign(n + 8, T(0));
+        for (int64_t i = 0; i < n; ++i) sorted_axis_[a][i] = sorted_pts_[3 * i + a];
+      }
   }
 
-  // Calls fn(sorted_position, original_index) for every point in the cells that
-  // can hold points within the radius of q.
+  // Calls fn(first, last) for each run [first, last) of sorted points in the cells that can hold
+  // points within the radius of q, in the scan's order (one run per (z, y) row of cells).
   template <typename Fn>
-  inline void for_each_candidate(const T* q, Fn&& fn) const {
+  inline void for_each_candidate_run(const T* q, Fn&& fn) const {
     if (n_points_ == 0) return;
     int64_t c[3];
     for (int a = 0; a < 3; ++a) {
@@ -89,10 +101,13 @@ class CellGrid {
           b = std::lower_bound(sorted_keys_.begin(), sorted_keys_.end(), base + x0) - sorted_keys_.begin();
           e = std::upper_bound(sorted_keys_.begin() + b, sorted_keys_.end(), base + x1) - sorted_keys_.begin();
         }
-        for (int64_t s = b; s < e; ++s) fn(&sorted_pts_[3 * s], order_[s]);
+        if (b < e) fn(b, e);
       }
     }
   }
+  const T* sorted_point(int64_t s) const { return &sorted_pts_[3 * s]; }
+  const T* sorted_axis(int a) const { return sorted_axis_[a].data(); }
+  int64_t original_index(int64_t s) const { return order_[s]; }
 
  private:
   void point_cell(const T* p, int64_t* c) const {
@@ -111,8 +126,51 @@ class CellGrid {
   int64_t dims_[3];
   bool dense_;
   std::vector<int64_t> cell_start_, sorted_keys_, order_;
-  std::vector<T> sorted_pts_;
+  std::vector<T> sorted_pts_, sorted_axis_[3];
 };
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+// For each 8-bit mask, the lanes of its set bits in order: left-packs a vector's hits.
+struct PackTable {
+  alignas(32) int32_t lanes[256][8] = {};
+  PackTable() {
+    for (int m = 0; m < 256; ++m)
+      for (int l = 0, k = 0; l < 8; ++l)
+        if (m >> l & 1) lanes[m][k++] = l;
+  }
+};
+
+// The hits of query q among sorted points [b, e) (by axis: x, y, z, with slack past the end), 8 per
+// AVX2 vector: their sorted positions into pos and squared distances into d2 (room for e - b + 8 each);
+// returns how many. The same operations as the scalar scan in the same order (squared_norm, the test
+// !(d2 > r2), the exact self test), so the same pairs, order and distances.
+__attribute__((target("avx2"))) int64_t scan_run_avx2(const float* const* axis, int64_t b, int64_t e, const float* q,
+                                                      float r2, bool ignore_query_point, int32_t* pos, float* d2) {
+  static const PackTable table;
+  const __m256 qx = _mm256_set1_ps(q[0]), qy = _mm256_set1_ps(q[1]), qz = _mm256_set1_ps(q[2]);
+  const __m256 radius2 = _mm256_set1_ps(r2);
+  const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  int64_t count = 0;
+  for (int64_t s = b; s < e; s += 8) {
+    const __m256 x = _mm256_loadu_ps(axis[0] + s), y = _mm256_loadu_ps(axis[1] + s), z = _mm256_loadu_ps(axis[2] + s);
+    const __m256 dx = _mm256_sub_ps(x, qx), dy = _mm256_sub_ps(y, qy), dz = _mm256_sub_ps(z, qz);
+    const __m256 dist2 = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_add_ps(_mm256_mul_ps(dy, dy), _mm256_mul_ps(dz, dz)));
+    __m256 hit = _mm256_cmp_ps(dist2, radius2, _CMP_NGT_UQ);
+    if (ignore_query_point) {
+      const __m256 self = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(x, qx, _CMP_EQ_OQ), _mm256_cmp_ps(y, qy, _CMP_EQ_OQ)),
+                                        _mm256_cmp_ps(z, qz, _CMP_EQ_OQ));
+      hit = _mm256_andnot_ps(self, hit);
+    }
+    const int in_run = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(int32_t(std::min<int64_t>(e - s, 8))), iota)));
+    const int m = _mm256_movemask_ps(hit) & in_run;
+    const __m256i lanes = _mm256_load_si256(reinterpret_cast<const __m256i*>(table.lanes[m]));
+    _mm256_storeu_ps(d2 + count, _mm256_permutevar8x32_ps(dist2, lanes));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(pos + count), _mm256_add_epi32(_mm256_set1_epi32(int32_t(s)), lanes));
+    count += __builtin_popcount(unsigned(m));
+  }
+  return count;
+}
+#endif
 
 // Cell edge for radius r: the largest per-axis |p - q| of a pair that passes the
 // rounded test squared_norm(d) <= r * r (under 2 ulps over r), plus the double
@@ -131,14 +189,38 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
   const T* qs = queries.data_ptr<T>();
   const T r = T(radius), r2 = r * r;
   const CellGrid<T> grid(pts, n, cell_reach(r));
-  auto visit = [&](int64_t qi, auto&& emit) {
+  const T* axis[3] = {grid.sorted_axis(0), grid.sorted_axis(1), grid.sorted_axis(2)};
+  // float32 on an AVX2 CPU: 8 candidates per vector (scan_run_avx2), else one at a time
+  const bool vector_scan = std::is_same<T, float>::value && avx2_kernels() && n < (int64_t(1) << 31) - 8;
+  auto visit = [&](int64_t qi, std::vector<int64_t>& idx, std::vector<T>& d2s, std::vector<int32_t>& pos,
+                   std::vector<T>& run_d2) {
     const T* q = qs + 3 * qi;
-    grid.for_each_candidate(q, [&](const T* p, int64_t idx) {
-      const T d[3] = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
-      const T d2 = squared_norm(d);
-      if (d2 > r2) return;
-      if (ignore_query_point && p[0] == q[0] && p[1] == q[1] && p[2] == q[2]) return;
-      emit(idx, d2);
+    grid.for_each_candidate_run(q, [&](int64_t b, int64_t e) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+      if constexpr (std::is_same<T, float>::value) {
+        if (vector_scan) {
+          if (pos.size() < size_t(e - b + 8)) {
+            pos.resize(e - b + 8);
+            run_d2.resize(e - b + 8);
+          }
+          const int64_t hits = scan_run_avx2(axis, b, e, q, r2, ignore_query_point, pos.data(), run_d2.data());
+          for (int64_t j = 0; j < hits; ++j) {
+            idx.push_back(grid.original_index(pos[j]));
+            d2s.push_back(run_d2[j]);
+          }
+          return;
+        }
+      }
+#endif
+      for (int64_t s = b; s < e; ++s) {
+        const T* p = grid.sorted_point(s);
+        const T d[3] = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
+        const T d2 = squared_norm(d);
+        if (d2 > r2) continue;
+        if (ignore_query_point && p[0] == q[0] && p[1] == q[1] && p[2] == q[2]) continue;
+        idx.push_back(grid.original_index(s));
+        d2s.push_back(d2);
+      }
     });
   };
   // One pass over the candidates: each chunk of queries keeps its hits, then copies
@@ -150,15 +232,14 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
   std::vector<std::vector<int64_t>> chunk_idx(nchunks);
   std::vector<std::vector<T>> chunk_d2(nchunks);
   at::parallel_for(0, nchunks, 1, [&](int64_t cb, int64_t ce) {
+    std::vector<int32_t> pos;
+    std::vector<T> run_d2;
     for (int64_t c = cb; c < ce; ++c) {
       auto& idx = chunk_idx[c];
       auto& d2s = chunk_d2[c];
       for (int64_t qi = c * grain; qi < std::min(m, (c + 1) * grain); ++qi) {
         const size_t before = idx.size();
-        visit(qi, [&](int64_t i, T d2) {
-          idx.push_back(i);
-          d2s.push_back(d2);
-        });
+        visit(qi, idx, d2s, pos, run_d2);
         rs[qi + 1] = int64_t(idx.size() - before);
       }
     }
