@@ -18,6 +18,18 @@ def run_lfcc(*args: str, root: Path | None = None, timeout: float = 600, env: di
     return subprocess.run([LFCC, *args], capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
+def under_scalar_kernels(module: str, function: str, out: Path):
+    """tests/<module>.py's function() run in a subprocess with ATEN_CPU_CAPABILITY=default (the ops' scalar
+    kernels), its result saved with torch.save and loaded back (weights_only)."""
+    import torch
+
+    script = (f"import sys, torch; sys.path.insert(0, sys.argv[2]); import {module} as m; "
+              f"torch.save(m.{function}(), sys.argv[1])")
+    env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
+    subprocess.run([sys.executable, "-c", script, str(out), os.path.dirname(__file__)], env=env, check=True)
+    return torch.load(out, weights_only=True)
+
+
 def read_array(store, scene_id: str, name: str):
     """A whole array of a store's scene, unchecked (the tests look at what was written)."""
     return store.open_scene(scene_id)[name][...]

@@ -1,9 +1,7 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
 import dataclasses
 import itertools
-import os
 import platform
-import subprocess
 import sys
 
 import pytest
@@ -11,6 +9,7 @@ import torch
 
 from pipeline.ops import ContinuousConv, ConvOptions, Neighbors, _ext, cconv_apply, cconv_geometry, radius_search
 import reference
+from conftest import under_scalar_kernels
 from pipeline.ops.options import INTERPOLATIONS, MAPPINGS
 
 _ext.load()  # torch.ops.lfcc (panel_mm) before any test that calls it directly
@@ -221,18 +220,17 @@ def geometries_under_every_option(inp, out, extents):
     return result
 
 
+def geometries_of_the_hard_pairs():
+    return geometries_under_every_option(*hard_pairs_scene())
+
+
 def test_float32_geometry_matches_float64_and_the_scalar_kernels_bits(tmp_path):
     """The float32 geometry runs eight pairs per AVX2 vector (csrc/cconv/geometry_avx2.h): the same bits as
     the scalar kernel (ATEN_CPU_CAPABILITY=default, in a subprocess), a pair's bits whatever its lane, and
     float64's values to float32 rounding."""
     inp, out, extents = hard_pairs_scene()
     ours = geometries_under_every_option(inp, out, extents)
-    script = ("import sys, torch; sys.path.insert(0, sys.argv[2]); import test_ops_cconv as t; "
-              "torch.save(t.geometries_under_every_option(*t.hard_pairs_scene()), sys.argv[1])")
-    env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
-    subprocess.run([sys.executable, "-c", script, str(tmp_path / "scalar.pt"), os.path.dirname(__file__)],
-                   env=env, check=True)
-    scalar = torch.load(tmp_path / "scalar.pt", weights_only=True)
+    scalar = under_scalar_kernels("test_ops_cconv", "geometries_of_the_hard_pairs", tmp_path / "scalar.pt")
     assert scalar.keys() == ours.keys()
     for key, (cw, cidx) in ours.items():
         assert torch.equal(cw, scalar[key][0]) and torch.equal(cidx, scalar[key][1]), key

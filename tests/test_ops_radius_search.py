@@ -1,12 +1,9 @@
 """radius_search against brute force, including the awkward cases."""
-import os
-import subprocess
-import sys
-
 import pytest
 import torch
 
 import reference
+from conftest import under_scalar_kernels
 from pipeline.ops import radius_search, torch_impl
 
 
@@ -158,12 +155,7 @@ def test_float32_vector_scan_gives_the_scalar_scans_pairs_order_and_bits(tmp_pat
     """float32 candidates run 8 per AVX2 vector (csrc/radius_search/radius_search_cpu.cpp): the same rows,
     in the same order, with the same squared distances as the scalar scan (ATEN_CPU_CAPABILITY=default)."""
     ours = searches_of_awkward_scenes()
-    script = ("import sys, torch; sys.path.insert(0, sys.argv[2]); import test_ops_radius_search as t; "
-              "torch.save(t.searches_of_awkward_scenes(), sys.argv[1])")
-    env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
-    subprocess.run([sys.executable, "-c", script, str(tmp_path / "scalar.pt"), os.path.dirname(__file__)],
-                   env=env, check=True)
-    scalar = torch.load(tmp_path / "scalar.pt", weights_only=True)
+    scalar = under_scalar_kernels("test_ops_radius_search", "searches_of_awkward_scenes", tmp_path / "scalar.pt")
     assert scalar.keys() == ours.keys()
     for key, result in ours.items():
         assert result[0].numel() > 1 and result[1].numel() > 0, key
