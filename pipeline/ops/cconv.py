@@ -199,9 +199,11 @@ def cconv_geometry(inp_positions: torch.Tensor, out_positions: torch.Tensor, ext
 def with_tap_order(geometry: Geometry, options: ConvOptions = ConvOptions()) -> Geometry:
     """The geometry with its entries sorted by tap once (TapOrder), for several compiled float32 applies of
     64 or 96 input channels to share (each sorts them itself otherwise: the same sums, the same bits).
-    Unchanged where the compiled kernels do not run or the weights are not float32."""
+    Unchanged where nothing would read the order: weights not float32, not on the CPU, or a CPU whose
+    kernels build rows without it (no AVX2, or ATEN_CPU_CAPABILITY=default)."""
     cw = geometry.corner_weight
-    if cw.dtype != torch.float32 or cw.device.type != "cpu":
+    if (cw.dtype != torch.float32 or cw.device.type != "cpu"
+            or torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512")):
         return geometry
     _ext.load()
     nb, (kz, ky, kx) = geometry.neighbors, options.kernel_size
