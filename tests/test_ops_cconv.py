@@ -132,7 +132,7 @@ def apply_and_grads(filters, feats, geo):
 # weights (linear_border)) and those of 4 channels in SSE; n_out 7 and 101 leave partial register tiles and a
 # partial last block; Cout 3 from 12 or 64 channels runs features first (its float32 gather in SSE)
 @pytest.mark.parametrize("cin, cout, interpolation", [(8, 16, "linear"), (64, 64, "linear"), (96, 32, "linear"),
-                                                      (64, 16, "nearest"), (96, 32, "linear_border"),
+                                                      (64, 32, "nearest"), (96, 32, "linear_border"),
                                                       (4, 32, "linear"), (5, 16, "linear"), (64, 24, "linear"),
                                                       (64, 3, "linear"), (12, 3, "nearest")])
 @pytest.mark.parametrize("n_out", [7, 101])

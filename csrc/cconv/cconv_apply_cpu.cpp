@@ -52,6 +52,14 @@ struct ApplyInputs {
   at::Tensor tap_splits, tap_weight, tap_neighbor;  // cconv_tap_order's, or undefined
 };
 
+// The geometry's per-pair tensors: corner_index int32 and corner_weight, both [P, C].
+void check_corners(const at::Tensor& corner_index, const at::Tensor& corner_weight, const at::Tensor& neighbors_index) {
+  TORCH_CHECK(corner_index.scalar_type() == at::kInt, "corner_index must be int32");
+  TORCH_CHECK(corner_index.dim() == 2 && corner_index.size(0) == neighbors_index.size(0) &&
+                  corner_weight.sizes() == corner_index.sizes(),
+              "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)");
+}
+
 ApplyInputs check_apply(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                         const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
                         const at::Tensor& neighbors_row_splits) {
@@ -62,10 +70,7 @@ ApplyInputs check_apply(const at::Tensor& filters, const at::Tensor& inp_feature
   TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, "filters must be float32 or float64");
   TORCH_CHECK(inp_features.scalar_type() == dt && corner_weight.scalar_type() == dt,
               "filters, features and corner weights must share one dtype");
-  TORCH_CHECK(corner_index.scalar_type() == at::kInt, "corner_index must be int32");
-  const int64_t P = neighbors_index.size(0);
-  TORCH_CHECK(corner_index.dim() == 2 && corner_index.size(0) == P && corner_weight.sizes() == corner_index.sizes(),
-              "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)");
+  check_corners(corner_index, corner_weight, neighbors_index);
   const int64_t nq = neighbors_row_splits.size(0) - 1;
   check_neighbors(neighbors_index, neighbors_row_splits, inp_features.size(0), nq);
   const int64_t taps = filters.size(0) * filters.size(1) * filters.size(2);
@@ -740,12 +745,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_tap_order_cpu(const at::Ten
                                                                    const at::Tensor& neighbors_index,
                                                                    const at::Tensor& neighbors_row_splits, int64_t taps) {
   TORCH_CHECK(taps >= 1, "taps must be >= 1 (kz * ky * kx), got ", taps);
-  TORCH_CHECK(corner_index.scalar_type() == at::kInt, "corner_index must be int32");
   TORCH_CHECK(corner_weight.scalar_type() == at::kFloat, "a tap order serves float32 corner weights; got ",
               corner_weight.scalar_type());
-  const int64_t P = neighbors_index.size(0);
-  TORCH_CHECK(corner_index.dim() == 2 && corner_index.size(0) == P && corner_weight.sizes() == corner_index.sizes(),
-              "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)");
+  check_corners(corner_index, corner_weight, neighbors_index);
   const int64_t nq = neighbors_row_splits.size(0) - 1;
   TORCH_CHECK(nq >= 0, "neighbors_row_splits must have num_out + 1 entries");
   check_neighbors(neighbors_index, neighbors_row_splits, std::numeric_limits<int32_t>::max(), nq);

@@ -66,14 +66,10 @@ class CellGrid {
       sorted_keys_.resize(n);
       for (int64_t i = 0; i < n; ++i) sorted_keys_[i] = key[order_[i]];
     }
-    sorted_pts_.resize(3 * n);
-    for (int64_t i = 0; i < n; ++i)
-      for (int a = 0; a < 3; ++a) sorted_pts_[3 * i + a] = pts[order_[i] * 3 + a];
-    if (std::is_same<T, float>::value)  // by axis too, for scan_run_avx2 (8 floats of slack past the end)
-      for (int a = 0; a < 3; ++a) {
-        sorted_axis_[a].assign(n + 8, T(0));
-        for (int64_t i = 0; i < n; ++i) sorted_axis_[a][i] = sorted_pts_[3 * i + a];
-      }
+    for (int a = 0; a < 3; ++a) {  // by axis, 8 values of slack past the end for scan_run_avx2
+      sorted_axis_[a].assign(n + 8, T(0));
+      for (int64_t i = 0; i < n; ++i) sorted_axis_[a][i] = pts[order_[i] * 3 + a];
+    }
   }
 
   // Calls fn(first, last) for each run [first, last) of sorted points in the cells that can hold
@@ -105,7 +101,6 @@ class CellGrid {
       }
     }
   }
-  const T* sorted_point(int64_t s) const { return &sorted_pts_[3 * s]; }
   const T* sorted_axis(int a) const { return sorted_axis_[a].data(); }
   int64_t original_index(int64_t s) const { return order_[s]; }
 
@@ -126,7 +121,7 @@ class CellGrid {
   int64_t dims_[3];
   bool dense_;
   std::vector<int64_t> cell_start_, sorted_keys_, order_;
-  std::vector<T> sorted_pts_, sorted_axis_[3];
+  std::vector<T> sorted_axis_[3];  // the points' x, y and z in sorted order
 };
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
@@ -213,7 +208,7 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
       }
 #endif
       for (int64_t s = b; s < e; ++s) {
-        const T* p = grid.sorted_point(s);
+        const T p[3] = {axis[0][s], axis[1][s], axis[2][s]};
         const T d[3] = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
         const T d2 = squared_norm(d);
         if (d2 > r2) continue;

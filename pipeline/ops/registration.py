@@ -88,6 +88,13 @@ def _geometry_backward_fake(grad_corner_weight, inp_positions, out_positions, ex
     return torch.empty_like(inp_positions), torch.empty_like(out_positions), torch.empty_like(extents)
 
 
+def _check_corners(corner_index, corner_weight, neighbors_index) -> None:
+    torch._check(corner_index.dtype == torch.int32, lambda: "corner_index must be int32")
+    torch._check(corner_index.dim() == 2 and corner_index.shape[0] == neighbors_index.shape[0]
+                 and corner_weight.shape == corner_index.shape,
+                 lambda: "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)")
+
+
 def _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index,
                         neighbors_row_splits) -> None:
     torch._check(filters.dim() == 5, lambda: "filters must be [kz, ky, kx, Cin, Cout]")
@@ -96,10 +103,7 @@ def _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neig
     _check_float("filters", filters)
     torch._check(inp_features.dtype == filters.dtype and corner_weight.dtype == filters.dtype,
                  lambda: "filters, features and corner weights must share one dtype")
-    torch._check(corner_index.dtype == torch.int32, lambda: "corner_index must be int32")
-    torch._check(corner_index.dim() == 2 and corner_index.shape[0] == neighbors_index.shape[0]
-                 and corner_weight.shape == corner_index.shape,
-                 lambda: "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)")
+    _check_corners(corner_index, corner_weight, neighbors_index)
     _check_csr(neighbors_index, neighbors_row_splits, neighbors_row_splits.shape[0] - 1)
 
 
@@ -122,12 +126,9 @@ def _check_tap_order(corner_index, neighbors_row_splits, tap_splits, tap_weight,
 @torch.library.register_fake("lfcc::cconv_tap_order")
 def _tap_order_fake(corner_index, corner_weight, neighbors_index, neighbors_row_splits, taps):
     torch._check(taps >= 1, lambda: f"taps must be >= 1 (kz * ky * kx), got {taps}")
-    torch._check(corner_index.dtype == torch.int32, lambda: "corner_index must be int32")
     torch._check(corner_weight.dtype == torch.float32,
                  lambda: f"a tap order serves float32 corner weights; got {corner_weight.dtype}")
-    torch._check(corner_index.dim() == 2 and corner_index.shape[0] == neighbors_index.shape[0]
-                 and corner_weight.shape == corner_index.shape,
-                 lambda: "corner_index and corner_weight must both be [P, C] with P = len(neighbors_index)")
+    _check_corners(corner_index, corner_weight, neighbors_index)
     _check_csr(neighbors_index, neighbors_row_splits, neighbors_row_splits.shape[0] - 1)
     E = corner_index.numel()
     return (corner_index.new_empty((neighbors_row_splits.shape[0] - 1, taps + 1)), corner_weight.new_empty((E,)),
