@@ -45,9 +45,11 @@ def apply(filters, feats, geo, bf16: bool):
     return OPS.cconv_apply(filters, feats, geo.corner_index, geo.corner_weight, nb.index, nb.row_splits, bf16)
 
 
-# rows of 64 and 96 channels are sorted by tap (8 taps per pair, 1 (nearest), or zero weights (linear_border))
-@pytest.mark.parametrize("cin, cout, interpolation", [(4, 32, "linear"), (96, 64, "linear"), (64, 64, "linear"),
-                                                      (64, 32, "nearest"), (96, 32, "linear_border")])
+# rows of 64 and 96 channels are sorted by tap (8 taps per pair, 1 (nearest), or zero weights (linear_border));
+# rows of 3 channels run as 4 with a zero channel
+@pytest.mark.parametrize("cin, cout, interpolation", [(3, 32, "linear"), (4, 32, "linear"), (96, 64, "linear"),
+                                                      (64, 64, "linear"), (64, 32, "nearest"),
+                                                      (96, 32, "linear_border")])
 def test_bf16_apply_agrees_with_fp32_to_bf16_tolerance(cin, cout, interpolation):
     filters, feats, geo = sample(cin, cout, interpolation=interpolation)
     fp32, bf16 = apply(filters, feats, geo, False), apply(filters, feats, geo, True)

@@ -129,7 +129,7 @@ def apply_and_grads(filters, feats, geo):
 
 # float32 layers whose Cout and taps*Cin are multiples of 16 run on csrc/cconv/panel_gemm.h's tiles where the
 # CPU has AVX2, their rows of 64 and 96 channels sorted by tap (with 8 taps per pair, 1 (nearest), or zero
-# weights (linear_border)) and those of 4 channels in SSE; n_out 7 and 101 leave partial register tiles and a
+# weights (linear_border)) and those of 4 channels two taps per AVX2 FMA; n_out 7 and 101 leave partial register tiles and a
 # partial last block; Cout 3 from 12 or 64 channels runs features first (its float32 gather in SSE)
 @pytest.mark.parametrize("cin, cout, interpolation", [(8, 16, "linear"), (64, 64, "linear"), (96, 32, "linear"),
                                                       (64, 32, "nearest"), (96, 32, "linear_border"),
@@ -137,9 +137,28 @@ def apply_and_grads(filters, feats, geo):
                                                       (64, 3, "linear"), (12, 3, "nearest")])
 @pytest.mark.parametrize("n_out", [7, 101])
 def test_float32_apply_and_its_gradients_match_float64(cin, cout, interpolation, n_out):
-    g = torch.Generator().manual_seed(cin + n_out)
+    assert_float32_apply_matches_float64(cin, cout, dataclasses.replace(ConvOptions(), interpolation=interpolation),
+                                         n_out, seed=cin + n_out)
+
+
+# Rows of 4 channels (and of 3, run as 4 with a zero channel) add a pair's two x-corners in one 8-wide FMA where
+# their taps are adjacent, and one at a time where they are not: a corner clamped onto its neighbour's tap
+# (linear) or outside the grid (linear_border, tap 0) -- both frequent without align_corners, where grid
+# coordinates reach -0.5 and K - 0.5
+@pytest.mark.parametrize("interpolation", ["linear", "linear_border", "nearest"])
+@pytest.mark.parametrize("align_corners", [True, False])
+@pytest.mark.parametrize("cin", [3, 4])
+def test_four_channel_rows_match_float64_where_corners_are_clamped_or_outside(cin, interpolation, align_corners):
+    options = dataclasses.replace(ConvOptions(), interpolation=interpolation, align_corners=align_corners)
+    cidx = assert_float32_apply_matches_float64(cin, 32, options, n_out=101, seed=cin)
+    if interpolation != "nearest" and not align_corners:
+        assert bool((cidx[:, 1::2] != cidx[:, 0::2] + 1).any())
+
+
+def assert_float32_apply_matches_float64(cin, cout, options, n_out, seed):
+    """The float32 apply, its output and gradients, against float64 on the same geometry; returns its corner_index."""
+    g = torch.Generator().manual_seed(seed)
     inp, out = torch.rand(300, 3, generator=g), torch.rand(n_out, 3, generator=g)
-    options = dataclasses.replace(ConvOptions(), interpolation=interpolation)
     geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), options)
     filters = torch.randn(4, 4, 4, cin, cout, generator=g) * 0.1
     feats = torch.randn(300, cin, generator=g)
@@ -147,6 +166,7 @@ def test_float32_apply_and_its_gradients_match_float64(cin, cout, interpolation,
     for ours, exact in zip(apply_and_grads(filters, feats, geo), apply_and_grads(filters.double(), feats.double(), geo64)):
         assert ours.dtype == torch.float32
         torch.testing.assert_close(ours.double(), exact, rtol=1e-4, atol=1e-4 * float(exact.abs().max()))
+    return geo.corner_index
 
 
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="panel_gemm.h's tiles are AVX2 (x86-64) code")
@@ -432,6 +452,15 @@ def test_bad_options_and_neighbour_lists_are_rejected():
     with pytest.raises(RuntimeError, match="out of range"):  # the op itself checks too, never reads past
         torch.ops.lfcc.cconv_geometry(inp, out, torch.tensor(0.6), broken.index, broken.row_splits, [4, 4, 4],
                                       "linear", "ball_to_cube_volume_preserving", True, "poly6", False)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "torch"])
+def test_a_geometry_applied_to_fewer_features_than_it_refers_to_is_rejected(backend):
+    inp, out = ragged_scene(dtype=torch.float32)
+    geometry = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), ConvOptions())
+    too_few = torch.zeros(int(geometry.neighbors.index.max()), 2)  # the largest index is one past its end
+    with pytest.raises((ValueError, RuntimeError), match="out of range|more input points"):
+        cconv_apply(torch.zeros(4, 4, 4, 2, 3), too_few, geometry, backend=backend)
 
 
 def test_opcheck_passes_for_every_op():

@@ -11,6 +11,8 @@
 // L1 set conflicts); in float64 or elsewhere on at::mm (MKL). Where Cin is 64 or 96 a row's
 // entries are first sorted by tap (TapOrder), so each tap's sum is built in registers; given
 // cconv_tap_order's tensors (one sort per geometry, shared by its layers) the rows read those instead.
+// Rows of 4 channels add two taps per 8-wide FMA (build_row_4); the forward of 3 channels runs as 4 with a
+// zero channel. Forward blocks go to whichever thread is free (parallel_blocks).
 //
 // With far fewer output than input channels the work is cheaper the other way round
 // ("features first"): G = f @ W' with W' = [Cin, taps*Cout], then out[q] = sum over
@@ -30,6 +32,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstring>
 #include <limits>
 #include <type_traits>
@@ -107,6 +110,19 @@ void attach_tap_order(ApplyInputs& in, const c10::optional<at::Tensor>& tap_spli
   in.tap_splits = tap_splits->contiguous();
   in.tap_weight = tap_weight->contiguous();
   in.tap_neighbor = tap_neighbor->contiguous();
+}
+
+// block(blk, state) for blk in [0, n) on at::parallel_for's threads, each with its own state from
+// make_state(), each claiming the next block when it finishes one: on a shared host a thread that
+// is slowed for a while then takes fewer blocks instead of keeping the other waiting at the end.
+// For blocks whose results do not depend on which thread ran them (the forwards).
+template <typename MakeState, typename Block>
+void parallel_blocks(int64_t n, const MakeState& make_state, const Block& block) {
+  std::atomic<int64_t> next{0};
+  at::parallel_for(0, n, 1, [&](int64_t, int64_t) {
+    auto state = make_state();
+    for (int64_t blk; (blk = next.fetch_add(1, std::memory_order_relaxed)) < n;) block(blk, state);
+  });
 }
 
 int64_t rows_per_block(int64_t row_bytes) {
@@ -189,6 +205,8 @@ struct TapRow {
 // Row r's entries sorted by tap into begin [taps + 1], w and nbr [the row's pairs * C]: a stable
 // counting sort, so a tap's entries keep their (pair, corner) order and its sum the bits of build_row's.
 // next: scratch of taps entries. Src: rs, nbr, cidx, cw (float32), C and taps, as PatchSource has them.
+// The range check is one vectorised max, and C = 8 (linear interpolation) a compile-time loop: the
+// check's scalar compare-and-accumulate took a quarter of the sort's time.
 template <typename Src>
 void sort_row_by_tap(const Src& s, int64_t r, int32_t* __restrict__ b, int32_t* __restrict__ nx,
                      float* __restrict__ wd, int32_t* __restrict__ nd) {
@@ -197,19 +215,27 @@ void sort_row_by_tap(const Src& s, int64_t r, int32_t* __restrict__ b, int32_t* 
   const float* __restrict__ cw = s.cw + p0 * C;
   const int64_t* __restrict__ nbr = s.nbr + p0;
   std::fill(b, b + s.taps + 1, 0);
-  bool in_range = true;
-  for (int64_t e = 0; e < n; ++e) in_range &= uint32_t(ci[e]) < uint32_t(s.taps);
-  TORCH_CHECK(in_range, "corner_index must lie in [0, taps) = [0, ", s.taps, "): a geometry of another kernel_size?");
+  uint32_t top = 0;  // a max over unsigned values (vectorised): negative indices count as too large
+  for (int64_t e = 0; e < n; ++e) top = std::max(top, uint32_t(ci[e]));
+  TORCH_CHECK(n == 0 || top < uint32_t(s.taps), "corner_index must lie in [0, taps) = [0, ", s.taps,
+              "): a geometry of another kernel_size?");
   for (int64_t e = 0; e < n; ++e) ++b[ci[e] + 1];
   for (int64_t t = 0; t < s.taps; ++t) b[t + 1] += b[t];
   std::copy(b, b + s.taps, nx);
-  for (int64_t p = 0; p < np; ++p) {
-    for (int64_t c = 0; c < C; ++c) {
-      const int32_t k = nx[ci[p * C + c]]++;
-      wd[k] = cw[p * C + c];
-      nd[k] = int32_t(nbr[p]);
+  auto scatter = [&](auto corners) {
+    constexpr int64_t K = decltype(corners)::value;
+    const int64_t CC = K > 0 ? K : C;
+    for (int64_t p = 0; p < np; ++p) {
+      const int32_t j = int32_t(nbr[p]);
+      for (int64_t c = 0; c < CC; ++c) {
+        const int32_t k = nx[ci[p * CC + c]]++;
+        wd[k] = cw[p * CC + c];
+        nd[k] = j;
+      }
     }
-  }
+  };
+  if (C == 8) scatter(std::integral_constant<int64_t, 8>());
+  else scatter(std::integral_constant<int64_t, 0>());
 }
 
 // Row r's TapRow: cconv_tap_order's, else sorted into this scratch; the neighbours' features
@@ -285,17 +311,50 @@ void build_bf16_row(const PatchSource<float>& s, int64_t r, TapOrder& order, c10
   return build_row_by_tap_bf16<12>(s, r, order, row);
 }
 
-// Row r added into `row` for Cin 4 (the fluid's first layer): one 4-wide FMA per entry, zero
-// weights added as the tap-ordered rows add them. (Masked to 3 lanes for the obstacles' Cin 3 it
-// ran 1.2-1.4x slower than build_row: masked stores are slow on AMD's Zen 4.)
+// Row r added into `row` for Cin 4 (the fluid's first layer), linear interpolation: a pair's corners
+// c = 2m and 2m + 1 differ in x only, so where their taps are adjacent (all but a clamped border) one
+// 8-wide FMA adds both, [w_2m x4, w_2m+1 x4] * [f, f]; each tap still gets one FMA per entry in
+// (pair, corner) order, zero weights included, as the tap-ordered rows add them. That halves the
+// loads and stores into the row, this loop's cost: one 4-wide FMA per corner ran the layer 1.15x
+// slower at 8k. (Masked to 3 lanes for the obstacles' Cin 3 it ran 1.2-1.4x slower than build_row:
+// masked stores are slow on AMD's Zen 4.)
+__attribute__((target("avx2,fma"))) void build_row_4_linear(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
+  const int64_t p0 = s.rs[r], p1 = s.rs[r + 1];
+  const int32_t* __restrict__ cidx = s.cidx;
+  const float* __restrict__ cw = s.cw;
+  const float* __restrict__ feat = s.feat;
+  const int64_t* __restrict__ nbr = s.nbr;
+  const __m256i lo = _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1);
+  const __m256i two = _mm256_set1_epi32(2);
+  for (int64_t p = p0; p < p1; ++p) {
+    const __m256 f = _mm256_broadcast_ps(reinterpret_cast<const __m128*>(feat + nbr[p] * 4));
+    const __m256 w8 = _mm256_loadu_ps(cw + p * 8);
+    const int32_t* ci = cidx + p * 8;
+    __m256i sel = lo;
+#pragma GCC unroll 4
+    for (int m = 0; m < 4; ++m) {
+      const int32_t t0 = ci[2 * m], t1 = ci[2 * m + 1];
+      const __m256 w = _mm256_permutevar8x32_ps(w8, sel);
+      sel = _mm256_add_epi32(sel, two);
+      if (t1 == t0 + 1) {
+        float* dst = row + int64_t(t0) * 4;
+        _mm256_storeu_ps(dst, _mm256_fmadd_ps(w, f, _mm256_loadu_ps(dst)));
+      } else {
+        float* d0 = row + int64_t(t0) * 4;
+        _mm_storeu_ps(d0, _mm_fmadd_ps(_mm256_castps256_ps128(w), _mm256_castps256_ps128(f), _mm_loadu_ps(d0)));
+        float* d1 = row + int64_t(t1) * 4;
+        _mm_storeu_ps(d1, _mm_fmadd_ps(_mm256_extractf128_ps(w, 1), _mm256_castps256_ps128(f), _mm_loadu_ps(d1)));
+      }
+    }
+  }
+}
+// Row r added into `row` for Cin 4: C = 8 as above, else C = 1 (nearest), one 4-wide FMA per pair.
 __attribute__((target("avx2,fma"))) void build_row_4(const PatchSource<float>& s, int64_t r, float* __restrict__ row) {
-  const int64_t C = s.C;
+  if (s.C == 8) return build_row_4_linear(s, r, row);
   for (int64_t p = s.rs[r]; p < s.rs[r + 1]; ++p) {
     const __m128 f = _mm_loadu_ps(s.feat + s.nbr[p] * 4);
-    for (int64_t c = 0; c < C; ++c) {
-      float* dst = row + int64_t(s.cidx[p * C + c]) * 4;
-      _mm_storeu_ps(dst, _mm_fmadd_ps(_mm_set1_ps(s.cw[p * C + c]), f, _mm_loadu_ps(dst)));
-    }
+    float* dst = row + int64_t(s.cidx[p]) * 4;
+    _mm_storeu_ps(dst, _mm_fmadd_ps(_mm_set1_ps(s.cw[p]), f, _mm_loadu_ps(dst)));
   }
 }
 
@@ -385,7 +444,7 @@ void apply_forward_bf16(const ApplyInputs& in, at::Tensor& out) {
           continue;
         }
 #endif
-        std::fill(row.begin(), row.end(), 0.f);
+        if (!(fast_rows && writes_whole_row(in.cin))) std::fill(row.begin(), row.end(), 0.f);
         build_row_on<float>(src, r0 + i, row.data(), fast_rows, order);
         round_to_bf16(row.data(), P + i * KC, KC);
       }
@@ -431,16 +490,18 @@ void apply_forward_bf16_panels(const ApplyInputs& in, at::Tensor& out) {
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const at::Tensor Wp = pack_panels_bf16(in.W2d);
   const PatchSource<float> src(in);
-  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
+  struct State {
     TapOrder order;
-    std::vector<c10::BFloat16> patch(B * ld);
-    for (int64_t blk = b; blk < e; ++blk) {
-      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      for (int64_t r = r0; r < r1; ++r) build_bf16_row(src, r, order, patch.data() + (r - r0) * ld);
-      panel_gemm_bf16(patch.data(), ld, Wp.data_ptr<c10::BFloat16>(), KC, in.cout,
-                      out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0);
-    }
-  });
+    std::vector<c10::BFloat16> patch;
+  };
+  parallel_blocks(
+      nblocks, [&] { return State{TapOrder(), std::vector<c10::BFloat16>(B * ld)}; },
+      [&](int64_t blk, State& st) {
+        const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+        for (int64_t r = r0; r < r1; ++r) build_bf16_row(src, r, st.order, st.patch.data() + (r - r0) * ld);
+        panel_gemm_bf16(st.patch.data(), ld, Wp.data_ptr<c10::BFloat16>(), KC, in.cout,
+                        out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0);
+      });
 }
 #endif
 
@@ -452,18 +513,17 @@ void apply_forward(const ApplyInputs& in, at::Tensor& out) {
   const int64_t nblocks = (in.num_out + B - 1) / B;
   const at::Tensor Wp = panels ? pack_panels(in.W2d) : at::Tensor();
   const int64_t ld = patch_stride(panels, KC);
-  at::parallel_for(0, nblocks, 1, [&](int64_t b, int64_t e) {
-    std::vector<T> patch(B * ld);
-    for (int64_t blk = b; blk < e; ++blk) {
-      const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
-      build_patch<T>(in, r0, r1, ld, patch.data(), panels);
-      if (panels)
-        panel_gemm(reinterpret_cast<const float*>(patch.data()), ld, 1, Wp.data_ptr<float>(), KC, in.cout,
-                   out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0, false);
-      else
-        block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
-    }
-  });
+  parallel_blocks(
+      nblocks, [&] { return std::vector<T>(B * ld); },
+      [&](int64_t blk, std::vector<T>& patch) {
+        const int64_t r0 = blk * B, r1 = std::min(in.num_out, r0 + B);
+        build_patch<T>(in, r0, r1, ld, patch.data(), panels);
+        if (panels)
+          panel_gemm(reinterpret_cast<const float*>(patch.data()), ld, 1, Wp.data_ptr<float>(), KC, in.cout,
+                     out.data_ptr<float>() + r0 * in.cout, in.cout, r1 - r0, false);
+        else
+          block_mm<T>(patch.data(), r1 - r0, B, KC, in.W2d, out.narrow(0, r0, r1 - r0));
+      });
 }
 
 template <typename T>
@@ -690,6 +750,16 @@ void apply_backward_features_first(const ApplyInputs& in, const at::Tensor& gout
 // gather then reads a [Nin, taps*Cout] array far larger than cache).
 bool features_first(const ApplyInputs& in) { return 4 * in.cout <= in.cin; }
 
+// The forward of Cin 3 (the obstacles' normals) as Cin 4 with a zero fourth channel where float32 rows of 4
+// are built two taps per FMA (build_row_4; AVX2): the zero channel's columns add nothing to the GEMM's
+// sums. build_row's three scalar FMAs per corner ran the obstacle layer ~1.4x slower.
+void widen_three_channels(ApplyInputs& in) {
+  if (!(in.cin == 3 && in.feat.scalar_type() == at::kFloat && panel_gemm_supported())) return;
+  in.feat = at::constant_pad_nd(in.feat, {0, 1});
+  in.W2d = at::constant_pad_nd(in.W2d.view({in.taps, 3, in.cout}), {0, 0, 0, 1}).view({in.taps * 4, in.cout});
+  in.cin = 4;
+}
+
 at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                            const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
                            const at::Tensor& neighbors_row_splits, bool bf16,
@@ -701,6 +771,7 @@ at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_feat
               "corner weights (it rounds them for the GEMMs); got ", filters.scalar_type());
   auto out = at::empty({in.num_out, in.cout}, filters.options());
   if (in.num_out == 0) return out;
+  widen_three_channels(in);
   if (bf16 && !features_first(in)) {
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
     if (bf16_panels(in)) {

@@ -232,14 +232,14 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
     _check_same("dtype", filters=filters, inp_features=inp_features, corner_weight=geometry.corner_weight)
     _check_same("device", filters=filters, inp_features=inp_features, corner_weight=geometry.corner_weight)
     nbr = geometry.neighbors
-    if nbr.index.numel() and int(nbr.index.max()) >= inp_features.shape[0]:
-        raise ValueError("geometry refers to more input points than inp_features has")
     bf16 = effective_precision(precision, filters.device) == "bf16"
     if bf16 and filters.dtype != torch.float32:
         raise TypeError(f"precision='bf16' takes float32 filters and features, got {filters.dtype}")
-    if _use_compiled(filters, backend):
+    if _use_compiled(filters, backend):  # the op checks the neighbour indices itself, in parallel
         return torch.ops.lfcc.cconv_apply(filters, inp_features, geometry.corner_index, geometry.corner_weight,
                                           nbr.index, nbr.row_splits, bf16, *_tap_order_args(geometry))
+    if nbr.index.numel() and int(nbr.index.max()) >= inp_features.shape[0]:
+        raise ValueError("geometry refers to more input points than inp_features has")
     return torch_impl.cconv_apply(filters, inp_features, geometry, bf16)
 
 
