@@ -752,9 +752,10 @@ bool features_first(const ApplyInputs& in) { return 4 * in.cout <= in.cin; }
 
 // The forward of Cin 3 (the obstacles' normals) as Cin 4 with a zero fourth channel where float32 rows of 4
 // are built two taps per FMA (build_row_4; AVX2): the zero channel's columns add nothing to the GEMM's
-// sums. build_row's three scalar FMAs per corner ran the obstacle layer ~1.4x slower.
+// sums. build_row's three scalar FMAs per corner ran the obstacle layer ~1.35x slower. Not for Cout 1,
+// which as Cin 4 would run features first.
 void widen_three_channels(ApplyInputs& in) {
-  if (!(in.cin == 3 && in.feat.scalar_type() == at::kFloat && panel_gemm_supported())) return;
+  if (!(in.cin == 3 && in.cout > 1 && in.feat.scalar_type() == at::kFloat && panel_gemm_supported())) return;
   in.feat = at::constant_pad_nd(in.feat, {0, 1});
   in.W2d = at::constant_pad_nd(in.W2d.view({in.taps, 3, in.cout}), {0, 0, 0, 1}).view({in.taps * 4, in.cout});
   in.cin = 4;
