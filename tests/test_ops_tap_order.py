@@ -5,17 +5,11 @@ import platform
 import pytest
 import torch
 
-from pipeline.ops import ConvOptions, TapOrder, _ext, cconv_apply, cconv_geometry, radius_search, with_tap_order
+from pipeline.ops import ConvOptions, _ext, cconv_apply, cconv_geometry, radius_search, with_tap_order
+from pipeline.ops.cconv import sorted_by_tap  # with_tap_order makes none where no kernel reads the order
 
 _ext.load()
 OPS = torch.ops.lfcc
-
-
-def ordered(geo):
-    """geo with its tap order from the op itself (with_tap_order makes none where no kernel reads it)."""
-    nb, cw = geo.neighbors, geo.corner_weight
-    order = OPS.cconv_tap_order(geo.corner_index, cw, nb.index, nb.row_splits, 64)
-    return geo._replace(tap_order=TapOrder(*order, cw, cw._version))
 
 
 def scene(n_out=101, interpolation="linear", seed=0, dtype=torch.float32):
@@ -29,7 +23,7 @@ def scene(n_out=101, interpolation="linear", seed=0, dtype=torch.float32):
 @pytest.mark.parametrize("interpolation", ["linear", "nearest", "linear_border"])
 def test_tap_order_is_each_rows_stable_sort_of_its_entries_by_tap(interpolation):
     geo, _ = scene(interpolation=interpolation)
-    order = ordered(geo).tap_order
+    order = sorted_by_tap(geo).tap_order
     nb, C = geo.neighbors, geo.corner_index.shape[1]
     taps, neighbor_of_entry = 64, nb.index.repeat_interleave(C)
     for q in range(nb.row_splits.numel() - 1):
@@ -57,7 +51,7 @@ def outputs_and_grads(filters, feats, geo):
 @pytest.mark.parametrize("n_out", [7, 101])
 def test_applies_on_a_shared_tap_order_keep_every_bit_of_the_per_call_sort(cin, cout, interpolation, n_out):
     geo, g = scene(n_out, interpolation)
-    shared = ordered(geo)
+    shared = sorted_by_tap(geo)
     filters, feats = torch.randn(4, 4, 4, cin, cout, generator=g) * 0.1, torch.randn(300, cin, generator=g)
     for a, b in zip(outputs_and_grads(filters, feats, shared), outputs_and_grads(filters, feats, geo)):
         assert torch.equal(a, b)
@@ -68,7 +62,7 @@ def test_applies_on_a_shared_tap_order_keep_every_bit_of_the_per_call_sort(cin, 
 
 def test_a_tap_order_serves_only_the_weights_it_was_made_from():
     geo, g = scene()
-    shared = ordered(geo)
+    shared = sorted_by_tap(geo)
     filters, feats = torch.randn(4, 4, 4, 64, 32, generator=g), torch.randn(300, 64, generator=g)
     other = shared._replace(corner_weight=shared.corner_weight * 2)
     assert torch.equal(cconv_apply(filters, feats, other), cconv_apply(filters, feats, geo._replace(
@@ -102,7 +96,7 @@ def raw_args(geo, cin=64, cout=32):
 ])
 def test_a_tap_order_that_does_not_fit_the_geometry_is_rejected_clearly(change, message):
     geo, _ = scene()
-    order = ordered(geo).tap_order
+    order = sorted_by_tap(geo).tap_order
     with pytest.raises(RuntimeError, match=message):
         OPS.cconv_apply(*raw_args(geo), False, *change((order.splits, order.weight, order.neighbor)))
 
@@ -121,7 +115,7 @@ def test_opcheck_passes_for_the_tap_order_and_an_apply_on_it():
     nb = geo.neighbors
     torch.library.opcheck(OPS.cconv_tap_order.default, (geo.corner_index, geo.corner_weight, nb.index,
                                                          nb.row_splits, 64))
-    order = ordered(geo).tap_order
+    order = sorted_by_tap(geo).tap_order
     filters, feats, *rest = raw_args(geo)
     torch.library.opcheck(OPS.cconv_apply.default, (filters.requires_grad_(), feats.requires_grad_(), *rest,
                                                     False, order.splits, order.weight, order.neighbor))
@@ -130,7 +124,7 @@ def test_opcheck_passes_for_the_tap_order_and_an_apply_on_it():
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="the tap-ordered rows are AVX2 (x86-64) code")
 def test_an_apply_given_a_tap_order_sums_its_entries():
     geo, _ = scene()
-    order = ordered(geo).tap_order
+    order = sorted_by_tap(geo).tap_order
     args = raw_args(geo)
     assert OPS.cconv_apply(*args).abs().max() > 0
     # the order's weights, not the geometry's, are what the rows sum: zeroed, the output is zero

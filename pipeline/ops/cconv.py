@@ -205,8 +205,14 @@ def with_tap_order(geometry: Geometry, options: ConvOptions = ConvOptions()) -> 
     if (cw.dtype != torch.float32 or cw.device.type != "cpu"
             or torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512")):
         return geometry
+    return sorted_by_tap(geometry, options)
+
+
+def sorted_by_tap(geometry: Geometry, options: ConvOptions = ConvOptions()) -> Geometry:
+    """The geometry with its entries sorted by tap (lfcc::cconv_tap_order), whether or not a kernel on this CPU
+    reads the order; float32 CPU corner weights."""
     _ext.load()
-    nb, (kz, ky, kx) = geometry.neighbors, options.kernel_size
+    cw, nb, (kz, ky, kx) = geometry.corner_weight, geometry.neighbors, options.kernel_size
     splits, weight, neighbor = torch.ops.lfcc.cconv_tap_order(geometry.corner_index, cw.detach(), nb.index,
                                                               nb.row_splits, kz * ky * kx)
     return geometry._replace(tap_order=TapOrder(splits, weight, neighbor, cw, cw._version))
