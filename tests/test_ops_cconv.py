@@ -216,6 +216,20 @@ def test_bf16_panel_gemm_matches_float64_of_the_rounded_operands_and_keeps_each_
         torch.ops.lfcc.panel_mm_bf16(a[:, :1], b[:1])
 
 
+@pytest.mark.skipif(not has_avx512_bf16(), reason="lfcc::panel_mm_bf16 runs AVX512-BF16 instructions")
+def test_bf16_panel_gemm_rounds_b_to_nearest_even_as_torch_does():
+    """b's packing rounds in integer arithmetic of its own: against torch's rounding on values halfway between
+    two bf16 values (either way), just off halfway, and across the exponent range. With a = the identity each
+    output is one b value times 1 (exact), so the output is b as rounded."""
+    g = torch.Generator().manual_seed(3)
+    base = torch.randn(64, 48, generator=g).bfloat16().float()
+    ulp = torch.ldexp(torch.ones_like(base), torch.frexp(base).exponent - 8)  # between bf16 neighbours at base
+    b = torch.cat([base + ulp / 2, base - ulp / 2, base + ulp * 0.49, base + ulp * 0.51,
+                   torch.randn(64, 48, generator=g) * 10.0 ** torch.randint(-30, 30, (64, 48), generator=g)])
+    out = torch.ops.lfcc.panel_mm_bf16(torch.eye(b.shape[0]), b)
+    assert torch.equal(out, b.bfloat16().float())
+
+
 def hard_pairs_scene(seed=7):
     """float32 queries with random neighbours and pairs on the volume-preserving map's singular sets (centre,
     axes, |x| = |y|, 5/4 z^2 = x^2 + y^2, ties), on grid-cell boundaries and at the radius; per-query extents."""

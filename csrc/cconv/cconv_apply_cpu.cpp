@@ -263,18 +263,42 @@ struct TapOrder {
 bool writes_whole_row(int64_t cin) { return cin == 64 || cin == 96; }
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-// acc = tap t's sum over its entries, Cin = 8 * V
-template <int V>
-__attribute__((target("avx2,fma"), always_inline)) inline void tap_sum(const TapRow& tr, const float* feat, int64_t t,
-                                                                       __m256* acc) {
+// A row's tap sums from its entries in tap order, Cin = V * the vector's width: acc = each tap's sum
+// over its entries, then store(t, acc).
+template <typename Vec, int V, typename Set1, typename Load, typename Fma, typename Store>
+__attribute__((always_inline)) inline void sum_taps(const PatchSource<float>& s, const TapRow& tr, Set1 set1, Load load,
+                                                    Fma fma, Store store) {
+  constexpr int width = sizeof(Vec) / sizeof(float);
+  for (int64_t t = 0; t < s.taps; ++t) {
+    Vec acc[V];
 #pragma GCC unroll 16
-  for (int v = 0; v < V; ++v) acc[v] = _mm256_setzero_ps();
-  for (int32_t k = tr.begin[t]; k < tr.begin[t + 1]; ++k) {
-    const __m256 w = _mm256_set1_ps(tr.w[k]);
-    const float* __restrict__ f = feat + int64_t(tr.nbr[k]) * (8 * V);
+    for (int v = 0; v < V; ++v) acc[v] = set1(0.f);
+    for (int32_t k = tr.begin[t]; k < tr.begin[t + 1]; ++k) {
+      const Vec w = set1(tr.w[k]);
+      const float* __restrict__ f = s.feat + int64_t(tr.nbr[k]) * (width * V);
 #pragma GCC unroll 16
-    for (int v = 0; v < V; ++v) acc[v] = _mm256_fmadd_ps(w, _mm256_loadu_ps(f + 8 * v), acc[v]);
+      for (int v = 0; v < V; ++v) acc[v] = fma(w, load(f + width * v), acc[v]);
+    }
+    store(t, acc);
   }
+}
+
+// sum_taps on 8-wide AVX2 registers (Cin = 8 * V), each tap's sums handed to store(t, acc)
+template <int V, typename Store>
+__attribute__((target("avx2,fma"), always_inline)) inline void sum_taps_avx2(const PatchSource<float>& s,
+                                                                             const TapRow& tr, Store store) {
+  sum_taps<__m256, V>(
+      s, tr, [](float x) { return _mm256_set1_ps(x); }, [](const float* p) { return _mm256_loadu_ps(p); },
+      [](__m256 a, __m256 b, __m256 c) { return _mm256_fmadd_ps(a, b, c); }, store);
+}
+
+// sum_taps on 16-wide AVX-512 registers (Cin = 16 * V)
+template <int V, typename Store>
+__attribute__((target("avx512f"), always_inline)) inline void sum_taps_avx512(const PatchSource<float>& s,
+                                                                              const TapRow& tr, Store store) {
+  sum_taps<__m512, V>(
+      s, tr, [](float x) { return _mm512_set1_ps(x); }, [](const float* p) { return _mm512_loadu_ps(p); },
+      [](__m512 a, __m512 b, __m512 c) { return _mm512_fmadd_ps(a, b, c); }, store);
 }
 
 // Row r of the im2col matrix, Cin = 8 * V, every tap written (no zeroing needed).
@@ -282,33 +306,34 @@ template <int V>
 __attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<float>& s, int64_t r, TapOrder& order,
                                                           float* __restrict__ row) {
   const TapRow tr = order.row(s, r);
-  for (int64_t t = 0; t < s.taps; ++t) {
-    __m256 acc[V];
-    tap_sum<V>(tr, s.feat, t, acc);
+  sum_taps_avx2<V>(s, tr, [&](int64_t t, const __m256* acc) {
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v) _mm256_storeu_ps(row + (t * V + v) * 8, acc[v]);
-  }
+  });
 }
 
 // The same rounded to bf16 (to nearest even, as round_to_bf16) straight from the registers: a
 // round trip through memory (two 32-byte stores read back as one 64-byte load) cannot be forwarded.
+// Cin = 16 * V: AVX512-BF16 implies AVX-512, so these sums are 16-wide, half the instructions of 8-wide sums for the
+// same FMAs in the same order (the same bits); conv1 and conv2 ran 0.96x in bf16 (in fp32, where the
+// GEMM reads the row back from memory, 16-wide sums made no difference).
 template <int V>
-__attribute__((target("avx2,fma,avx512f,avx512vl,avx512bf16"))) void build_row_by_tap_bf16(
-    const PatchSource<float>& s, int64_t r, TapOrder& order, c10::BFloat16* __restrict__ row) {
+__attribute__((target("avx512f,avx512bf16"))) void build_row_by_tap_bf16(const PatchSource<float>& s, int64_t r,
+                                                                         TapOrder& order,
+                                                                         c10::BFloat16* __restrict__ row) {
   const TapRow tr = order.row(s, r);
-  for (int64_t t = 0; t < s.taps; ++t) {
-    __m256 acc[V];
-    tap_sum<V>(tr, s.feat, t, acc);
+  sum_taps_avx512<V>(s, tr, [&](int64_t t, const __m512* acc) {
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v)
-      _mm_storeu_si128(reinterpret_cast<__m128i*>(row + (t * V + v) * 8), reinterpret_cast<__m128i>(_mm256_cvtneps_pbh(acc[v])));
-  }
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(row + (t * V + v) * 16),
+                          reinterpret_cast<__m256i>(_mm512_cvtneps_pbh(acc[v])));
+  });
 }
 
 // A bf16 row of Cin 64 or 96 (writes_whole_row) on a CPU with AVX512-BF16.
 void build_bf16_row(const PatchSource<float>& s, int64_t r, TapOrder& order, c10::BFloat16* row) {
-  if (s.cin == 64) return build_row_by_tap_bf16<8>(s, r, order, row);
-  return build_row_by_tap_bf16<12>(s, r, order, row);
+  if (s.cin == 64) return build_row_by_tap_bf16<4>(s, r, order, row);
+  return build_row_by_tap_bf16<6>(s, r, order, row);
 }
 
 // Row r added into `row` for Cin 4 (the fluid's first layer), linear interpolation: a pair's corners
