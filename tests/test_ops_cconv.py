@@ -218,7 +218,7 @@ def test_bf16_panel_gemm_matches_float64_of_the_rounded_operands_and_keeps_each_
 
 @pytest.mark.skipif(not has_avx512_bf16(), reason="lfcc::panel_mm_bf16 runs AVX512-BF16 instructions")
 def test_bf16_panel_gemm_rounds_b_to_nearest_even_as_torch_does():
-    """b's packing rounds in integer arithmetic of its own: against torch's rounding on values halfway between
+    """b's packing (one 32-bit word per k-pair) against torch's rounding on values halfway between
     two bf16 values (either way), just off halfway, and across the exponent range. With a = the identity each
     output is one b value times 1 (exact), so the output is b as rounded."""
     g = torch.Generator().manual_seed(3)

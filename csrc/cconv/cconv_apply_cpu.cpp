@@ -314,9 +314,9 @@ __attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<floa
 
 // The same rounded to bf16 (to nearest even, as round_to_bf16) straight from the registers: a
 // round trip through memory (two 32-byte stores read back as one 64-byte load) cannot be forwarded.
-// Cin = 16 * V: AVX512-BF16 implies AVX-512, so these sums are 16-wide, half the instructions of 8-wide sums for the
-// same FMAs in the same order (the same bits); conv1 and conv2 ran 0.96x in bf16 (in fp32, where the
-// GEMM reads the row back from memory, 16-wide sums made no difference).
+// Cin = 16 * V: AVX512-BF16 implies AVX-512, so these sums are 16-wide, half the instructions of
+// 8-wide sums for the same FMAs in the same order (the same bits); conv1 and conv2 ran 0.96x in bf16
+// (in fp32, where the GEMM reads the row back from memory, 16-wide sums made no difference).
 template <int V>
 __attribute__((target("avx512f,avx512bf16"))) void build_row_by_tap_bf16(const PatchSource<float>& s, int64_t r,
                                                                          TapOrder& order,

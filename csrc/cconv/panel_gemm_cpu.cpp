@@ -38,18 +38,6 @@ at::Tensor pack_panels(const at::Tensor& B) {
   return panels;
 }
 
-namespace {
-// float -> bf16 bits rounded to nearest even, NaN to 0x7FC0: c10::BFloat16(float)'s rounding in
-// branch-free integer arithmetic, so that a loop of it vectorises (c10's, per element, left W's
-// packing single-threaded at ~0.7 ms per frame).
-inline uint32_t bf16_bits(float x) {
-  uint32_t u;
-  std::memcpy(&u, &x, sizeof u);
-  const uint32_t rounded = (u + ((u >> 16) & 1u) + 0x7FFFu) >> 16;
-  return x != x ? 0x7FC0u : rounded;
-}
-}  // namespace
-
 at::Tensor pack_panels_bf16(const at::Tensor& B) {
   TORCH_CHECK(B.dim() == 2 && B.size(0) % 2 == 0 && B.size(1) % kPanel == 0 && B.scalar_type() == at::kFloat,
               "pack_panels_bf16 takes float32 [K, N] with K even and N % 16 == 0");
@@ -57,14 +45,17 @@ at::Tensor pack_panels_bf16(const at::Tensor& B) {
   const auto rows = B.contiguous();
   const float* b = rows.data_ptr<float>();
   auto panels = at::empty({N / kPanel, K / 2, kPanel, 2}, B.options().dtype(at::kBFloat16));
-  // a k-pair's two bf16 values of column j as one 32-bit word, the even k in the low half
+  // a k-pair's two bf16 values of column j as one 32-bit word, the even k in the low half: written
+  // whole, c10's rounding vectorises (one element at a time into the pairs, it left the packing
+  // single-threaded at ~0.7 ms per frame)
   uint32_t* p = reinterpret_cast<uint32_t*>(panels.data_ptr<c10::BFloat16>());
+  const auto bits = [](float x) { return uint32_t(c10::detail::round_to_nearest_even(x)); };
   at::parallel_for(0, K / 2, 256, [&](int64_t kb, int64_t ke) {
     for (int64_t kp = kb; kp < ke; ++kp)
       for (int64_t n = 0; n < N; n += kPanel) {
         const float* even = b + 2 * kp * N + n;
         uint32_t* dst = p + (n * K) / 2 + kp * kPanel;
-        for (int64_t j = 0; j < kPanel; ++j) dst[j] = bf16_bits(even[j]) | bf16_bits(even[N + j]) << 16;
+        for (int64_t j = 0; j < kPanel; ++j) dst[j] = bits(even[j]) | bits(even[N + j]) << 16;
       }
   });
   return panels;
