@@ -44,6 +44,11 @@
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #include <cpuid.h>
 #include <immintrin.h>
+// A lambda does not inherit the target of the function it is written in: the lambdas inside targeted
+// functions name it themselves, or a -march=native build on a CPU without the feature fails.
+#define AVX2_FMA __attribute__((target("avx2,fma")))
+#define AVX512F __attribute__((target("avx512f")))
+#define AVX512_BF16 __attribute__((target("avx512f,avx512bf16")))
 #endif
 
 namespace lfcc {
@@ -288,8 +293,8 @@ template <int V, typename Store>
 __attribute__((target("avx2,fma"), always_inline)) inline void sum_taps_avx2(const PatchSource<float>& s,
                                                                              const TapRow& tr, Store store) {
   sum_taps<__m256, V>(
-      s, tr, [](float x) { return _mm256_set1_ps(x); }, [](const float* p) { return _mm256_loadu_ps(p); },
-      [](__m256 a, __m256 b, __m256 c) { return _mm256_fmadd_ps(a, b, c); }, store);
+      s, tr, [](float x) AVX2_FMA { return _mm256_set1_ps(x); }, [](const float* p) AVX2_FMA { return _mm256_loadu_ps(p); },
+      [](__m256 a, __m256 b, __m256 c) AVX2_FMA { return _mm256_fmadd_ps(a, b, c); }, store);
 }
 
 // sum_taps on 16-wide AVX-512 registers (Cin = 16 * V)
@@ -297,8 +302,8 @@ template <int V, typename Store>
 __attribute__((target("avx512f"), always_inline)) inline void sum_taps_avx512(const PatchSource<float>& s,
                                                                               const TapRow& tr, Store store) {
   sum_taps<__m512, V>(
-      s, tr, [](float x) { return _mm512_set1_ps(x); }, [](const float* p) { return _mm512_loadu_ps(p); },
-      [](__m512 a, __m512 b, __m512 c) { return _mm512_fmadd_ps(a, b, c); }, store);
+      s, tr, [](float x) AVX512F { return _mm512_set1_ps(x); }, [](const float* p) AVX512F { return _mm512_loadu_ps(p); },
+      [](__m512 a, __m512 b, __m512 c) AVX512F { return _mm512_fmadd_ps(a, b, c); }, store);
 }
 
 // Row r of the im2col matrix, Cin = 8 * V, every tap written (no zeroing needed).
@@ -306,7 +311,7 @@ template <int V>
 __attribute__((target("avx2,fma"))) void build_row_by_tap(const PatchSource<float>& s, int64_t r, TapOrder& order,
                                                           float* __restrict__ row) {
   const TapRow tr = order.row(s, r);
-  sum_taps_avx2<V>(s, tr, [&](int64_t t, const __m256* acc) {
+  sum_taps_avx2<V>(s, tr, [&](int64_t t, const __m256* acc) AVX2_FMA {
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v) _mm256_storeu_ps(row + (t * V + v) * 8, acc[v]);
   });
@@ -322,7 +327,7 @@ __attribute__((target("avx512f,avx512bf16"))) void build_row_by_tap_bf16(const P
                                                                          TapOrder& order,
                                                                          c10::BFloat16* __restrict__ row) {
   const TapRow tr = order.row(s, r);
-  sum_taps_avx512<V>(s, tr, [&](int64_t t, const __m512* acc) {
+  sum_taps_avx512<V>(s, tr, [&](int64_t t, const __m512* acc) AVX512_BF16 {
 #pragma GCC unroll 16
     for (int v = 0; v < V; ++v)
       _mm256_storeu_si256(reinterpret_cast<__m256i*>(row + (t * V + v) * 16),
