@@ -15,7 +15,7 @@ ARGS ?=
 
 setup: $(STAMP)
 
-# --copies: SPlisHSPlasH finds its resources through /proc/self/exe (NOTES §7).
+# --copies: SPlisHSPlasH finds its resources through /proc/self/exe (reference-notes §7).
 # --no-build-isolation: an isolated build would fetch another torch.
 $(STAMP): $(SOURCES)
 	@test -x $(BIN)/python || $(PYTHON) -m venv --copies $(VENV)

@@ -6,6 +6,6 @@ defaults:
   - solver: default
   - dataset: default
   - model: cconv
-  - train: default
+  - train: cpu
   - estimate: default
   - _self_

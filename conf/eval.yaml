@@ -6,6 +6,6 @@ defaults:
   - solver: default
   - dataset: default
   - model: cconv
-  - train: default
+  - train: cpu
   - eval: default
   - _self_

@@ -7,6 +7,6 @@ defaults:
   - solver: default
   - dataset: default
   - model: cconv
-  - train: default
+  - train: cpu
   - rollout: default
   - _self_

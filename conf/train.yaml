@@ -6,5 +6,5 @@ defaults:
   - solver: default
   - dataset: default
   - model: cconv
-  - train: default
+  - train: cpu
   - _self_

@@ -3,7 +3,7 @@
 A frame allocates tens of MiB of tensors (neighbour lists, corner weights, patch buffers) and frees them
 at its end. glibc's default gives blocks of that size back to the kernel (mmap'd or trimmed), so the
 next frame faults every page in again, zeroed: ~2 us per 4 KiB page on the hosts measured, 5-15 % of a
-CPU frame at 8k particles (docs/performance.md). Kept, the pages are reused as they are. The cost is
+CPU frame at 8k particles (docs/bench/history.md). Kept, the pages are reused as they are. The cost is
 resident memory not returned until exit (at most the trim threshold's worth above the peak's);
 blocks above 32 MiB (glibc's largest mmap threshold) are still mapped and returned.
 """

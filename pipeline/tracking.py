@@ -21,7 +21,7 @@ from typing import Any, Iterator
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import locks
-from pipeline.config import flatten
+from pipeline.dotted import flatten
 from pipeline.errors import UserInputError
 from pipeline.paths import Paths
 from pipeline.versions import versions

@@ -1,6 +1,6 @@
 """Slow, obviously correct reference of the ops: loops over points, one formula per line.
 
-Written from the specification (NOTES §2-3, Open3D semantics) in float64 torch scalar
+Written from the specification (reference-notes §2-3, Open3D semantics) in float64 torch scalar
 operations, so autograd through it gives reference gradients too. For tests only.
 """
 from __future__ import annotations

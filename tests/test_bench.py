@@ -54,7 +54,7 @@ def test_layer_inputs_are_what_the_forward_gives_each_convolution():
         rebuilt = (net.conv3(feats, inp, pos, geometry=geometry) + net.dense3(feats)) / 128
         torch.testing.assert_close(rebuilt, net(pos, vel, box, normals))
     assert inputs["conv0_obstacle"][0] is normals and inputs["conv0_obstacle"][1] is box
-    assert inputs["conv1"][0].shape == (60, 3 * net.shape.channels[0])
+    assert inputs["conv1"][0].shape == (60, 3 * net.config.channels[0])
     assert not any(getattr(net, name)._forward_pre_hooks for name in ops.LAYERS)  # the hooks are gone afterwards
 
 

@@ -7,6 +7,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from pipeline import config
+from pipeline.dotted import flatten
 from pipeline.cli import STAGES
 from pipeline.paths import CONF_DIR
 
@@ -54,21 +55,22 @@ EXPERIMENTS = {
                                  "tracking.run_name": "ablation_naive_loss"}),
     "pcnn": (["model=pcnn"], {"tracking.run_name": "pcnn"}),
     "viscosity": (["dataset=viscosity"], {"model.use_viscosity": True, "tracking.run_name": "viscosity"}),
-    "paper": (["dataset=paper"], {"train.device": "cuda", "tracking.run_name": "paper"}),
+    "paper": (["dataset=paper", "train=paper"], {"train.device": "cuda", "tracking.run_name": "paper"}),
     "demo": (["dataset=demo", "train=demo"], {"tracking.run_name": "demo"}),
-    "viscosity_small": (["dataset=viscosity_small"], {"model.use_viscosity": True, "train.iterations": 5000,
-                                                      "train.batch_size": 2, "train.checkpoint_every": 500,
-                                                      "train.validate_every": 500, "train.shuffle_buffer": 256,
-                                                      "tracking.run_name": "viscosity_small"}),
+    "paper_cpu": (["dataset=paper_cpu"], {"train.iterations": 3600, "train.validate_every": 300,
+                                          "tracking.run_name": "paper_cpu"}),
+    "viscosity_small": (["dataset=viscosity_small", "train=paper"], {
+        "model.use_viscosity": True, "train.iterations": 5000, "train.batch_size": 2, "train.checkpoint_every": 500,
+        "train.validate_every": 500, "train.shuffle_buffer": 256, "tracking.run_name": "viscosity_small"}),
 }
 
 
 def changed(cfg, base) -> dict:
-    new, old = (config.flatten(OmegaConf.to_container(c)) for c in (cfg, base))
+    new, old = (flatten(OmegaConf.to_container(c)) for c in (cfg, base))
     return {k: v for k, v in new.items() if old.get(k, object()) != v}
 
 
-def test_the_experiments_are_the_nine_listed():
+def test_the_experiments_are_the_ten_listed():
     assert sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
 
 
@@ -90,7 +92,7 @@ SCHEMA_OF = {"bench": config.BenchConfig, "dataset": config.DatasetConfig, "eval
              "paths": config.PathsConfig, "rollout": config.RolloutConfig, "scene": config.SceneConfig,
              "solver": config.SolverConfig, "tracking": config.TrackingConfig, "train": config.TrainConfig,
              "model": config.ModelConfig}
-DEFAULT_OPTION = {"model": "cconv"}  # the rest: default.yaml
+DEFAULT_OPTION = {"model": "cconv", "train": "paper"}  # the rest: default.yaml
 
 
 def test_every_group_has_a_schema():
@@ -99,7 +101,7 @@ def test_every_group_has_a_schema():
 
 @pytest.mark.parametrize("group", sorted(SCHEMA_OF))
 def test_each_groups_default_is_its_schema(group):
-    """Defaults live in pipeline/config.py only: a group's default option sets no key, so the composed
+    """Defaults live in pipeline/config/ only: a group's default option sets no key, so the composed
     group is the dataclass's defaults."""
     option = DEFAULT_OPTION.get(group, "default")
     assert not OmegaConf.load(CONF_DIR / group / f"{option}.yaml"), f"conf/{group}/{option}.yaml sets keys"
@@ -126,8 +128,7 @@ def test_name_lists_are_the_implementations():
 
     assert config.CONTAINERS == tuple(containers.CONTAINERS) and config.SHAPES == shapes.SHAPES
     assert config.BOUNDARY_METHODS == tuple(splishsplash.BOUNDARY_METHODS)
-    assert {e: set(m) for e, m in config.EFFECT_METHODS.items()} == {e: set(m) for e, (_, m, _)
-                                                                     in effects.EFFECTS.items()}
+    assert config.EFFECT_METHODS == {e: tuple(m) for e, (_, m, _) in effects.EFFECTS.items()}
     assert config.SceneConfig().containers == list(containers.CONTAINERS)
 
 
@@ -146,6 +147,8 @@ def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
     ("dataset.export_walls=some", "dataset.export_walls"),
     ("+model.colour=red", "model.colour"),
     ("train.num_workers=-1", "train.num_workers"),
+    ("train.lr_schedule=linear", "train.lr_schedule"),
+    ("train.validate_windows=0", "train.validate_windows"),
     ("bench.loader_batches=[0]", "bench.loader_batches"),
     ("bench.loader_workers=[2,-1]", "bench.loader_workers"),
 ])
@@ -208,3 +211,8 @@ def test_rollout_keys_are_checked():
 def test_eval_has_its_own_device_key_defaulting_to_the_training_device():
     assert config.validate(composed("eval", ["train.device=cuda"])).eval.device == "cuda"
     assert config.validate(composed("eval", ["train.device=cuda", "eval.device=cpu"])).eval.device == "cpu"
+
+
+def test_rollout_has_its_own_device_key_defaulting_to_the_training_device():
+    assert config.validate(composed("rollout", ["train.device=cuda"])).rollout.device == "cuda"
+    assert config.validate(composed("rollout", ["train.device=cuda", "rollout.device=cpu"])).rollout.device == "cpu"

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 from conftest import run_lfcc
 from pipeline.config import EstimateConfig, ModelConfig
 from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
-from pipeline.evaluate.protocol import Scene
+from pipeline.store.scene import Scene
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.integrate import step
 

@@ -8,7 +8,9 @@ import pytest
 import torch
 
 from conftest import run_lfcc
-from pipeline.evaluate import metrics, protocol
+from pipeline import metrics
+from pipeline.evaluate import protocol
+from pipeline.store.scene import Scene
 from pipeline.evaluate.stage import summarize
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.integrate import correct, predict
@@ -36,7 +38,7 @@ class ConstantDelta(CConvNet):
 DT = 1 / 50  # the scene's frame interval
 
 
-def ballistic_scene(frames=12) -> protocol.Scene:
+def ballistic_scene(frames=12) -> Scene:
     """Ground truth made by the learned step's own integrator with Δx = 0, so a zero correction is exact."""
     g = torch.Generator().manual_seed(0)
     pos = torch.rand(60, 3, generator=g) * 0.3 + torch.tensor([-0.15, 0.5, -0.15])
@@ -48,7 +50,7 @@ def ballistic_scene(frames=12) -> protocol.Scene:
         ps.append(p)
         vs.append(v)
     box = torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
-    return protocol.Scene("s0", torch.stack(ps).numpy(), torch.stack(vs).numpy(), box, torch.ones_like(box), 0.0,
+    return Scene("s0", torch.stack(ps).numpy(), torch.stack(vs).numpy(), box, torch.ones_like(box), 0.0,
                           containers.get("box"), R, DT, GRAVITY)
 
 

@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from conftest import read_array, run_lfcc
 from pipeline.evaluate import protocol
+from pipeline.store.scene import load_scene
 from pipeline.store import interchange
 from pipeline.store.dataset import Window, WindowDataset
 from pipeline.store.verify import verify_store
@@ -207,7 +208,7 @@ def test_import_of_a_lagrangebench_data_set(tmp_path, capsys):
     # train and eval step with the data set's 20 Hz and zero gravity: the gravity-only baseline is exact here
     window = WindowDataset(store.path, "train", shuffle_buffer=1).sample(Window(sid, 0), angle=1.0)
     assert window["dt"] == 1 / 20 and window["gravity"].tolist() == [0, 0, 0]
-    scene = protocol.load_scene(store, sid, "cpu")
+    scene = load_scene(store, sid, "cpu")
     pos, vel = protocol.GravityOnly(scene, "cpu")(*scene.state(0, "cpu"))
     np.testing.assert_allclose(pos.numpy(), scene.positions[1], atol=1e-6)
     assert torch.allclose(vel, torch.from_numpy(scene.velocities[1]), atol=1e-4)

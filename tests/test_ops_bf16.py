@@ -16,7 +16,7 @@ from pipeline.model.cconv_net import ChunkedGeometry, CConvNet
 from pipeline.model.factory import build_model
 from pipeline.ops import ConvOptions, _ext, cconv_apply, cconv_geometry, radius_search
 from pipeline.ops.options import Bf16BackwardError
-from pipeline.train import checkpoint
+from pipeline.model import checkpoint
 
 _ext.load()
 OPS = torch.ops.lfcc
@@ -147,7 +147,7 @@ def test_a_chunked_layer_convolves_only_the_input_points_its_rows_use():
     g = net.geometry(pos, box).fluid
     chunks = list(g.chunks())
     assert [(s, e) for s, e, _, _ in chunks] == [(s, min(s + 100, 600)) for s in range(0, 600, 100)]
-    whole = radius_search(pos, pos, 0.5 * net.shape.extent, ignore_query_point=True)
+    whole = radius_search(pos, pos, 0.5 * net.config.extent, ignore_query_point=True)
     for s, e, used, geo in chunks:
         rows = whole.index[whole.row_splits[s]:whole.row_splits[e]]
         assert torch.equal(used, torch.unique(rows)) and torch.equal(used[geo.neighbors.index], rows)
@@ -179,9 +179,9 @@ def test_a_checkpoint_runs_at_the_command_lines_precision_and_chunking(tmp_path)
     running.model.precision, running.model.chunk_queries = "bf16", 500
     tm, source = checkpoint.load_model(running, str(path))
     assert source == str(path)
-    assert (tm.net.shape.precision, tm.net.shape.chunk_queries, tm.net.conv1.precision) == ("bf16", 500, "bf16")
+    assert (tm.net.config.precision, tm.net.config.chunk_queries, tm.net.conv1.precision) == ("bf16", 500, "bf16")
     assert tm.config["model"]["precision"] == "bf16"  # what eval records is what ran
-    assert checkpoint.trained_model(path).net.shape.precision == "fp32"
+    assert checkpoint.trained_model(path).net.config.precision == "fp32"
 
 
 def test_training_refuses_bf16():

@@ -77,7 +77,8 @@ def test_smoke_sweep_measures_both_kinds_and_plots(tiny_data, tmp_path):
     import numpy as np
 
     from pipeline.evaluate import protocol
-    from pipeline.train.checkpoint import trained_model
+    from pipeline.store.scene import load_scene
+    from pipeline.model.checkpoint import trained_model
     from pipeline.store.zarr_store import Store
 
     _, store = tiny_data
@@ -101,7 +102,7 @@ def test_smoke_sweep_measures_both_kinds_and_plots(tiny_data, tmp_path):
     assert points["tiny"]["parameters"] < 100_000 and points["tiny"]["iterations"] == 2
     # the learned restart errors, recomputed here from the model and the reference store
     model = trained_model(next((root / "checkpoints").rglob("last.pt"))).net
-    ref = protocol.load_scene(Store(result["reference_store"]), scene, "cpu")
+    ref = load_scene(Store(result["reference_store"]), scene, "cpu")
     rows = protocol.two_step_errors(protocol.Stepper(model, ref, "cpu"), result["starts"][scene])
     assert points["tiny"]["errors"]["n1_mm"]["mean"] == pytest.approx(np.mean([r["n1_mm"] for r in rows]), rel=1e-5)
     assert points["tiny"]["errors"]["n2_mm"]["mean"] == pytest.approx(np.mean([r["n2_mm"] for r in rows]), rel=1e-5)

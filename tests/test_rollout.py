@@ -17,7 +17,7 @@ from pipeline.scenes.world import GRAVITY
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures
 from pipeline.rollout.simulate import GUARD_OFFSET, BoundaryGuard, Guards, Rollout
-from pipeline.rollout.stage import PRESETS, load_scene
+from pipeline.rollout.run import PRESETS, load_scene
 from pipeline.scenes.spec import Body, Emitter, SceneSpec, validate
 
 EYE = np.eye(3).tolist()

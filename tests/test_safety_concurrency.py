@@ -17,11 +17,11 @@ import torch
 
 from conftest import TINY, read_array, run_lfcc
 from pipeline.errors import UserInputError
-from pipeline.train.checkpoint import CheckpointError, load_checkpoint, trained_model
+from pipeline.model.checkpoint import CheckpointError, load_checkpoint, trained_model
 from pipeline.store import interchange
 from pipeline.store.dataset import WindowDataset
 from pipeline.store.zarr_store import Store, StoreError
-from pipeline.evaluate import protocol
+from pipeline.store.scene import load_scene
 
 HOLD = """import sys, time
 from pathlib import Path
@@ -246,9 +246,9 @@ def test_train_and_eval_refuse_a_scene_that_changed_after_writing(tiny_data, tmp
     with pytest.raises(StoreError, match=r"scene .*-train-.*'velocities' does not match its checksum.*lfcc data"):
         list(WindowDataset(copy.path, "train", shuffle_buffer=1))
     with pytest.raises(StoreError, match=r"'velocities' does not match its checksum"):
-        protocol.load_scene(copy, copy.scenes("test")[0], "cpu")
+        load_scene(copy, copy.scenes("test")[0], "cpu")
     good = copy.scenes("valid")[0]
-    assert protocol.load_scene(copy, good, "cpu").num_frames == 11
+    assert load_scene(copy, good, "cpu").num_frames == 11
 
 
 # ---- item 8: import checks each file and trajectory

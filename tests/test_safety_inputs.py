@@ -20,7 +20,7 @@ from pipeline import config
 from pipeline.errors import SpecError, UserInputError
 from pipeline.groundtruth import jobs
 from pipeline.groundtruth import worker
-from pipeline.train import checkpoint
+from pipeline.model import checkpoint
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR, atomic_write_text, job_dir, rmtree_inside, safe_name
 from pipeline.scenes import containers, sampling, shapes

@@ -17,7 +17,7 @@ from pipeline.model.dlf_weights import WeightsError, from_dlf, load_dlf_file, to
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR
 from pipeline.store.dataset import WindowDataset
-from pipeline.train.checkpoint import CheckpointError, load_checkpoint
+from pipeline.model.checkpoint import CheckpointError, load_checkpoint
 from pipeline.model.loss import batch_loss, window_loss
 from pipeline.train.loop import lr_factor
 
@@ -169,3 +169,6 @@ def test_learning_rate_schedules():
     assert lr_factor(25000, 50000, "reference") == 0.5
     assert lr_factor(49999, 50000, "reference") * 1e-3 == pytest.approx(3.125e-5)
     assert lr_factor(49999, 50000, "paper") * 1e-3 == pytest.approx(1.5625e-5)
+    cosine = [lr_factor(i, 1000, "cosine") for i in range(0, 1001, 50)]
+    assert cosine[0] == 1 and cosine[-1] == pytest.approx(0.5 ** 5) and cosine[10] == pytest.approx((1 + 0.5 ** 5) / 2)
+    assert all(a > b for a, b in zip(cosine, cosine[1:]))

@@ -1,2 +1,2 @@
-# The defaults: pipeline/config.py BenchConfig (Side-by-side timings).
+# The defaults: pipeline.config BenchConfig (Side-by-side timings).
 # Presets beside this file change some of them; this one changes none (tests/test_config.py).

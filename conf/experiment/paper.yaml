@@ -2,6 +2,7 @@
 # The full 50,000-iteration recipe on the paper's data set, for a GPU.
 defaults:
   - override /dataset: paper
+  - override /train: paper
 
 train:
   iterations: 50000

@@ -4,6 +4,7 @@
 # the 5 test sequences' viscosities (docs/estimate.md).
 defaults:
   - override /dataset: viscosity_small
+  - override /train: paper
 
 model:
   use_viscosity: true

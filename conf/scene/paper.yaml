@@ -1,4 +1,4 @@
-# The paper's scene distribution (NOTES §5) with its material: viscosity 0.01 by Bender & Koschier 2017,
+# The paper's scene distribution (reference-notes §5) with its material: viscosity 0.01 by Bender & Koschier 2017,
 # with the reference data script's solver limits (viscoMaxIter 200, viscoMaxError 0.05).
 defaults:
   - default

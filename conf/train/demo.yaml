@@ -1,6 +1,6 @@
 # A few hundred iterations (make demo, the accuracy-cost sweep's default): minutes on 2 cores.
 defaults:
-  - default
+  - paper
   - _self_
 
 iterations: 300

@@ -4,7 +4,7 @@
 //
 // Why not at::mm: the op's GEMMs are many small ones ([~20 rows, taps*Cin] @ [taps*Cin, 64]
 // per block of output rows, the block just built in cache), and MKL packs both operands on every
-// call. Measured (docs/performance.md): on an AMD EPYC (AVX2) MKL's single-threaded sgemm reaches
+// call. Measured (docs/bench/history.md): on an AMD EPYC (AVX2) MKL's single-threaded sgemm reaches
 // ~65 GFLOP/s on that shape, the AVX2 tiles ~85; on an Intel Xeon (AVX-512) the AVX2 tiles lose to
 // MKL (frame forward+backward 1.10-1.20x its time) and the AVX-512 tiles win or tie (forward
 // 0.83-0.99x, forward+backward 0.92-1.02x). The op uses at::mm where the CPU lacks AVX2 or

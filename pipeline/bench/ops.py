@@ -1,6 +1,6 @@
 """`lfcc bench bench.target=ops`: our compiled ops against the vectorised PyTorch
 implementation and, when installed, Open3D's ContinuousConv / FixedRadiusSearch, on
-identical inputs (NOTES §3 scene: jittered fluid lattice at 0.05 m, walls at the
+identical inputs (reference-notes §3 scene: jittered fluid lattice at 0.05 m, walls at the
 reference surface density, R = 0.1125 m, the paper's network and layer shapes).
 Beside each frame: the same network with model.precision=bf16 (where the CPU has native bf16),
 and the GEMM floor (the frame's per-layer GEMMs alone, fp32 and bf16). Then the scale table: one
@@ -166,7 +166,7 @@ def gemm_floor_ms(net: CConvNet, n_fluid: int, t) -> dict:
     patch), summed: per layer the faster of torch.mm (MKL in fp32, oneDNN in bf16) and our register tiles, which
     the frame's layers use (fp32; bf16 with AVX512-BF16 and no AMX). No bf16 floor where the CPU has no native
     bf16: emulated GEMMs are ~30x slower than fp32 and floor nothing."""
-    taps = math.prod(net.shape.kernel_size)
+    taps = math.prod(net.config.kernel_size)
     floor = {}
     for name in precisions():
         dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[name]
@@ -187,7 +187,7 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
     pos, vel, box, normals = bench_scene(n_fluid)
     net = CConvNet()
     o3d = open3d_network(net) if with_open3d else None
-    R = 0.5 * net.shape.extent
+    R = 0.5 * net.config.extent
     t = lambda fn: median_ms(fn, repeats, warmup)  # noqa: E731
     nb = radius_search(pos, pos, R, True)
     row = {"fluid": n_fluid, "boundary": box.shape[0], "threads": torch.get_num_threads(),
@@ -202,7 +202,7 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
         search["torch"] = lambda: radius_search(pos, pos, R, True, backend="torch")
     row["search_ms"] = turns(search)
     g = net.geometry(pos, box)
-    row["geometry_ms"] = {"ours_fluid": t(lambda: cconv_geometry(pos, pos, net.shape.extent, g.fluid.neighbors,
+    row["geometry_ms"] = {"ours_fluid": t(lambda: cconv_geometry(pos, pos, net.config.extent, g.fluid.neighbors,
                                                                 net.options))}
     inputs = layer_inputs(net, pos, vel, box, normals)
     row["layers"] = {name: layer_row(getattr(net, name), getattr(o3d, name) if o3d else None, *inputs[name], pos,

@@ -1,5 +1,5 @@
 """`lfcc bench bench.target=train`: training iterations per second, ours against the same
-network on Open3D's ops (when installed), side by side on the NOTES §3 scene.
+network on Open3D's ops (when installed), side by side on the reference-notes §3 scene.
 
 An iteration is the paper's: two steps from ground truth, the loss of eqs. 16-17,
 backward and an Adam step, one scene per batch. Ours is timed with position gradients

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.errors import UserInputError
-from pipeline.evaluate.protocol import Scene
+from pipeline.store.scene import Scene
 from pipeline.model.integrate import finite, step, steps
 
 MM2 = 1.0e6  # m^2 -> mm^2: a loss of order one for the optimiser

@@ -22,12 +22,12 @@ from omegaconf import OmegaConf
 from pipeline import tables, tracking
 from pipeline.errors import UserInputError
 from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
-from pipeline.evaluate.protocol import load_scene
+from pipeline.store.scene import load_scene
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.store.zarr_store import Store
 from pipeline.timing import machine
-from pipeline.train.checkpoint import load_model
+from pipeline.model.checkpoint import load_model
 
 # Table 3 of Ummenhofer et al. (2020): true viscosity -> (mean estimate, mean relative error %)
 PAPER_TABLE3 = {0.044: (0.027, 38.377), 0.127: (0.150, 18.542), 0.174: (0.202, 15.604), 0.233: (0.255, 9.568),
@@ -55,7 +55,7 @@ def observed_scenes(cfg) -> tuple[Store, list[str]]:
 
 
 def check_model(tm) -> None:
-    if not tm.net.shape.use_viscosity:
+    if not tm.net.config.use_viscosity:
         raise UserInputError(f"model {tm.title!r} was trained without viscosity as an input feature "
                              f"(model.use_viscosity=false), so nothing can be estimated through it: train one "
                              f"with it, e.g. `lfcc train +experiment=viscosity_small`, and estimate with the "

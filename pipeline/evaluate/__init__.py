@@ -1,1 +1,1 @@
-"""Stage 5: `lfcc eval`, the paper's Table 1/2 protocol, rollouts and timing (NOTES §6)."""
+"""Stage 5: `lfcc eval`, the paper's Table 1/2 protocol, rollouts and timing (reference-notes §6)."""

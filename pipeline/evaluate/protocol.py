@@ -1,4 +1,4 @@
-"""The evaluation protocol on one test scene (NOTES §6), with no off-by-one.
+"""The evaluation protocol on one test scene (reference-notes §6), with no off-by-one.
 
 - two-step errors: from ground truth at frame f, predict f+1 and, from that
   prediction, f+2; compare each with ground truth at the same frame;
@@ -10,49 +10,16 @@ from __future__ import annotations
 import math
 import statistics
 import time
-from dataclasses import dataclass
-
-import numpy as np
 import torch
 from tqdm import tqdm
 
 from pipeline.timing import median_ms, timings_ms
-from pipeline.evaluate import metrics
+from pipeline import metrics
 from pipeline.model.integrate import correct, finite, predict, step, steps
 from pipeline.scenes import containers
-from pipeline.scenes.spec import viscosity_coefficient
-from pipeline.store.zarr_store import Store, step_constants
+from pipeline.store.scene import Scene
 
 WARMUP = 2  # timed calls are preceded by this many untimed ones
-
-
-@dataclass
-class Scene:
-    scene_id: str
-    positions: np.ndarray  # [F, N, 3]
-    velocities: np.ndarray  # [F, N, 3]
-    box: torch.Tensor  # boundary points [B, 3]
-    box_normals: torch.Tensor
-    viscosity: float
-    container: containers.Container | containers.WallBox
-    particle_radius: float
-    dt: float  # the store's frame interval and gravity: what the step integrates with
-    gravity: tuple[float, ...]
-
-    @property
-    def num_frames(self) -> int:
-        return len(self.positions)
-
-    def state(self, frame: int, device) -> tuple[torch.Tensor, torch.Tensor]:
-        return (torch.from_numpy(self.positions[frame]).to(device), torch.from_numpy(self.velocities[frame]).to(device))
-
-
-def load_scene(store: Store, scene_id: str, device) -> Scene:
-    g = store.open_checked(scene_id)
-    spec, box = g.attrs["spec"], g["boundary_points"][...]
-    return Scene(scene_id, g["positions"][...], g["velocities"][...], torch.from_numpy(box).to(device),
-                 torch.from_numpy(g["boundary_normals"][...]).to(device), viscosity_coefficient(spec),
-                 containers.for_scene(spec, box), float(spec["particle_radius"]), *step_constants(g.attrs, scene_id))
 
 
 def stride_frames(num_frames: int, stride: int) -> list[int]:
@@ -70,7 +37,7 @@ class Stepper:
 
     def __init__(self, model, scene: Scene, device):
         self.model, self.scene, self.device = model, scene, device
-        uses_viscosity = model is not None and model.shape.use_viscosity
+        uses_viscosity = model is not None and model.config.use_viscosity
         self.viscosity = torch.tensor(scene.viscosity, device=device) if uses_viscosity else None
 
     def __call__(self, pos, vel):

@@ -18,7 +18,8 @@ from pipeline import tables, tracking
 from pipeline.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
-from pipeline.train.checkpoint import TrainedModel, load_model
+from pipeline.store.scene import load_scene
+from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import atomic_write_text, eval_dir
 from pipeline.store.zarr_store import Store
@@ -46,7 +47,7 @@ def _mean(values) -> float | None:
 
 
 def evaluate_scene(model, store: Store, scene_id: str, ecfg, device) -> dict:
-    scene = protocol.load_scene(store, scene_id, device)
+    scene = load_scene(store, scene_id, device)
     stepper = protocol.Stepper(model, scene, device)
     frames = scene.num_frames
     stride = protocol.stride_frames(frames, ecfg.init_stride)

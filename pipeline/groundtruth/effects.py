@@ -1,6 +1,6 @@
 """Scene effects -> SPlisHSPlasH material settings: only what the scene calls for.
 
-Every effect the spec leaves out gets method 0 (off: it costs nothing, NOTES §7).
+Every effect the spec leaves out gets method 0 (off: it costs nothing, reference-notes §7).
 SPlisHSPlasH 2.19 silently ignores unknown keys and invalid method ids, and reads a
 method's parameters only from a block named after the method (a flat "viscosity": 0.3
 is ignored and the default 0.01 runs), so the material is built only from the tables

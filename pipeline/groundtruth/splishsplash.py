@@ -1,4 +1,4 @@
-"""SPlisHSPlasH 2.19 (pysplishsplash): the only module that knows the solver's quirks (NOTES §7).
+"""SPlisHSPlasH 2.19 (pysplishsplash): the only module that knows the solver's quirks (reference-notes §7).
 
 - `import pysplishsplash` segfaults unless libGLdispatch is loaded first, globally.
 - It finds resources through /proc/self/exe: the venv must be made with --copies, and
@@ -12,7 +12,7 @@
 - Bad input kills the process: callers validate first and run this in a worker process.
 - A restart reproduces a run (~1e-4 mm) only with the run's particle order and warm-start
   fields restored (solver_state / restore), in a fresh process: re-entering runSimulation
-  in one process keeps state we cannot reach and gives 10-25 mm (docs/performance.md).
+  in one process keeps state we cannot reach and gives 10-25 mm (docs/bench/history.md).
 """
 from __future__ import annotations
 
@@ -254,7 +254,7 @@ class Simulation:
     def solver_state(self) -> dict[str, np.ndarray]:
         """What a restart needs beyond the frames: every field other than position and velocity, in the
         solver's own particle order ('id': z-sorted every 500 steps), and the current time step size.
-        Measured (docs/performance.md): the order and the warm starts of the iterative solvers ('p / rho^2',
+        Measured (docs/bench/history.md): the order and the warm starts of the iterative solvers ('p / rho^2',
         'p_v / rho^2', Weiler 2018's 'velocity difference', Bender-Koschier 2017's 'viscosity lambda') set
         the restart error; with them it is ~1e-4 mm. A field with neither a buffer nor a known method is
         left out (RuntimeError would lose the run)."""
@@ -305,5 +305,5 @@ class Simulation:
 
 
 def solver_threads_env(threads: int) -> dict[str, str]:
-    """The solver follows OMP_NUM_THREADS; it is bit-reproducible only with 1 (NOTES §9)."""
+    """The solver follows OMP_NUM_THREADS; it is bit-reproducible only with 1 (reference-notes §9)."""
     return {**os.environ, "OMP_NUM_THREADS": str(threads)}

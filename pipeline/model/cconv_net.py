@@ -1,4 +1,4 @@
-"""The paper's network (NOTES §1), built on our ContinuousConv.
+"""The paper's network (reference-notes §1), built on our ContinuousConv.
 
 One neighbour search and one geometry per point-set pair per step: the four fluid
 convolutions share the fluid->fluid geometry, the boundary convolution has its own.
@@ -19,10 +19,10 @@ from pipeline.ops import (ContinuousConv, ConvOptions, Geometry, Neighbors, ccon
                           with_tap_order)
 
 
-def conv_options(shape: ModelConfig) -> dict:
+def conv_options(config: ModelConfig) -> dict:
     """The convolution options of a model config, by name: ConvOptions' fields are ContinuousConv's
     keyword arguments and ModelConfig's keys."""
-    return {f.name: getattr(shape, f.name) for f in fields(ConvOptions)}
+    return {f.name: getattr(config, f.name) for f in fields(ConvOptions)}
 
 
 class NeighborCounts(NamedTuple):
@@ -105,18 +105,18 @@ def xavier_linear(cin: int, cout: int) -> nn.Linear:
 class CConvNet(nn.Module):
     """Δx = net(x*, v*) for the fluid particles given the static boundary particles."""
 
-    def __init__(self, shape: ModelConfig | None = None, conv_factory=None, backend: str = "auto"):
-        """shape: the network's config (the paper's when None); conv_factory(cin, cout) -> a convolution layer
+    def __init__(self, config: ModelConfig | None = None, conv_factory=None, backend: str = "auto"):
+        """config: the network's config (the paper's when None); conv_factory(cin, cout) -> a convolution layer
         (PCNN, Open3D's) in place of ContinuousConv, called as conv(features, inp_positions, out_positions,
         geometry=...)."""
         super().__init__()
-        shape = shape or ModelConfig()
-        self.shape, self.backend = shape, backend
-        self.options = ConvOptions(**conv_options(shape))
-        c0, c1, c2, c3 = shape.channels
-        fluid_in = 5 if shape.use_viscosity else 4
-        conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=shape.extent, backend=backend,
-                                                                 precision=shape.precision, **conv_options(shape)))
+        config = config or ModelConfig()
+        self.config, self.backend = config, backend
+        self.options = ConvOptions(**conv_options(config))
+        c0, c1, c2, c3 = config.channels
+        fluid_in = 5 if config.use_viscosity else 4
+        conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=config.extent, backend=backend,
+                                                                 precision=config.precision, **conv_options(config)))
         self.conv0_obstacle = conv(3, c0)
         self.conv0_fluid = conv(fluid_in, c0)
         self.dense0_fluid = xavier_linear(fluid_in, c0)
@@ -126,26 +126,26 @@ class CConvNet(nn.Module):
 
     def neighbor_search(self, pos: torch.Tensor, box: torch.Tensor) -> tuple[Neighbors, Neighbors]:
         """Fluid and boundary neighbours of every fluid particle within the filter radius."""
-        radius = 0.5 * self.shape.extent
+        radius = 0.5 * self.config.extent
         return (radius_search(pos, pos, radius, ignore_query_point=True, backend=self.backend),
                 radius_search(box, pos, radius, ignore_query_point=True, backend=self.backend))
 
     def geometry(self, pos: torch.Tensor, box: torch.Tensor) -> StepGeometry:
         opts = self.options
-        if 0 < self.shape.chunk_queries < pos.shape[0]:  # a frame that fits in one chunk runs whole
+        if 0 < self.config.chunk_queries < pos.shape[0]:  # a frame that fits in one chunk runs whole
             def chunked(inp):
-                return ChunkedGeometry(inp, pos, self.shape.extent, opts, self.backend, self.shape.chunk_queries)
+                return ChunkedGeometry(inp, pos, self.config.extent, opts, self.backend, self.config.chunk_queries)
             return StepGeometry(chunked(pos), chunked(box))
         nb_fluid, nb_box = self.neighbor_search(pos, box)
-        fluid = cconv_geometry(pos, pos, self.shape.extent, nb_fluid, opts, self.backend)
+        fluid = cconv_geometry(pos, pos, self.config.extent, nb_fluid, opts, self.backend)
         if self.backend != "torch":  # sorted once for conv1 and conv2 (and their backward)
             fluid = with_tap_order(fluid, opts)
-        return StepGeometry(fluid, cconv_geometry(box, pos, self.shape.extent, nb_box, opts, self.backend))
+        return StepGeometry(fluid, cconv_geometry(box, pos, self.config.extent, nb_box, opts, self.backend))
 
     def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None):
         g = geometry or self.geometry(pos, box)
         feats = [torch.ones_like(pos[:, :1]), vel]
-        if self.shape.use_viscosity:
+        if self.config.use_viscosity:
             if viscosity is None:
                 raise ValueError("this network takes viscosity as an input feature: pass viscosity=")
             feats.append(torch.as_tensor(viscosity, dtype=pos.dtype, device=pos.device).expand(pos.shape[0], 1))

@@ -15,12 +15,18 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from pipeline import tracking
+from pipeline.config import ModelConfig
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import load_dlf_file
 from pipeline.model.factory import build_model
+from pipeline.model import registry
+from pipeline.model.registry import MODEL_FORMAT, MODEL_VERSION
 from pipeline.paths import Paths, atomic_file, model_dir, safe_name
 
 FORMAT, VERSION = "lfcc.checkpoint", 1
+CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "iteration", "epoch", "taken")
+MODEL_KEYS = ("model", "config", "iteration")
 
 
 class CheckpointError(UserInputError):
@@ -31,11 +37,13 @@ def _brief(err: Exception) -> str:
     return f"{type(err).__name__}: {' '.join(str(err).split())[:200]}"
 
 
-def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches, cfg, run_id: str | None) -> None:
-    """last.pt: everything a rerun resumes from (the data position from batches.epoch and .taken), atomically."""
+def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches, cfg, run_id: str | None,
+                    progress: dict | None = None) -> None:
+    """last.pt: everything a rerun resumes from (the data position from batches.epoch and .taken; `progress`:
+    plain values such as the run's wall seconds so far and its data's fingerprint), atomically."""
     state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration, "model": model.state_dict(),
              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
-             "taken": batches.taken, "torch_rng": torch.get_rng_state(),
+             "taken": batches.taken, "torch_rng": torch.get_rng_state(), **(progress or {}),
              "config": OmegaConf.to_yaml(cfg, resolve=True)}
     with atomic_file(path) as tmp:
         torch.save(state, tmp)
@@ -47,8 +55,9 @@ def save_weights(path: Path, model) -> None:
         torch.save(model.state_dict(), tmp)
 
 
-def load_checkpoint(path: Path) -> dict:
-    """A checkpoint written by `lfcc train`; weights_only=True, so nothing is unpickled."""
+def load_checkpoint(path: Path, model_file_ok: bool = False) -> dict:
+    """A checkpoint written by `lfcc train` (or, with model_file_ok, a shipped model file: the network and its
+    config alone, pipeline.model.registry); weights_only=True, so nothing is unpickled."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:  # torch's explanation runs to a page
@@ -56,13 +65,18 @@ def load_checkpoint(path: Path) -> dict:
                               f"tensors and plain values; nothing in it was run)") from None
     except Exception as err:  # noqa: BLE001 (one clear message for any unreadable file)
         raise CheckpointError(f"{path}: not a readable lfcc checkpoint ({_brief(err)})") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"{path}: not an lfcc checkpoint (format {found!r})")
-    if state.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {state.get('version')} is not supported "
-                              f"(expected {VERSION})")
-    missing = {"model", "optimizer", "scheduler", "iteration", "epoch", "taken"} - set(state)
+    formats = {FORMAT: (VERSION, CHECKPOINT_KEYS)} | ({MODEL_FORMAT: (MODEL_VERSION, MODEL_KEYS)} if model_file_ok
+                                                       else {})
+    found = state.get("format") if isinstance(state, dict) else type(state).__name__
+    if found not in formats:
+        what = "a training checkpoint (last.pt: a model file cannot be resumed)" if found == MODEL_FORMAT else \
+            "an lfcc checkpoint"
+        raise CheckpointError(f"{path}: not {what} (format {found!r})")
+    version, keys = formats[found]
+    if state.get("version") != version:
+        raise CheckpointError(f"{path}: {found} version {state.get('version')} is not supported "
+                              f"(expected {version})")
+    missing = set(keys) - set(state)
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {sorted(missing)}")
     return state
@@ -70,7 +84,7 @@ def load_checkpoint(path: Path) -> dict:
 
 DLF_PREFIX, RUNS_PREFIX = "dlf:", "runs:/"
 PUBLISHED_LABEL, PUBLISHED_TITLE = "published-reference-weights", "published reference weights"
-PUBLISHED_ITERATIONS = 50000  # the reference's recipe (NOTES §4), on a GPU
+PUBLISHED_ITERATIONS = 50000  # the reference's recipe (reference-notes §4), on a GPU
 
 
 def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
@@ -102,8 +116,6 @@ class TrainedModel:
 def runtime_settings(cfg) -> dict:
     """The running config's model keys that say how to run a network, not what it learned
     (ModelConfig.RUNTIME_KEYS: model.precision, model.chunk_queries); they override a checkpoint's."""
-    from pipeline.config import ModelConfig
-
     model = cfg.get("model") if cfg is not None else None
     return {} if model is None else {k: model[k] for k in ModelConfig.RUNTIME_KEYS if k in model}
 
@@ -111,7 +123,7 @@ def runtime_settings(cfg) -> dict:
 def trained_model(path: Path, runtime: dict | None = None) -> TrainedModel:
     """The network of a checkpoint, built from the model config it was trained with, run as `runtime`
     (runtime_settings) says."""
-    state = load_checkpoint(path)
+    state = load_checkpoint(path, model_file_ok=True)
     if "config" not in state:
         raise CheckpointError(f"{path}: checkpoint lacks its training config")
     cfg = OmegaConf.create(state["config"])
@@ -127,8 +139,6 @@ def trained_model(path: Path, runtime: dict | None = None) -> TrainedModel:
 
 def published_model(path: Path, runtime: dict | None = None) -> TrainedModel:
     """The paper's network with the reference implementation's published weights (a DLF state_dict)."""
-    from pipeline.config import ModelConfig
-
     model_cfg = ModelConfig(**(runtime or {}))
     net = build_model(model_cfg)
     load_dlf_file(path, net)
@@ -138,9 +148,8 @@ def published_model(path: Path, runtime: dict | None = None) -> TrainedModel:
 
 
 def resolve_checkpoint(cfg, ref: str | None) -> Path:
-    """A training checkpoint's file: null (this config's training run), a path, or runs:/<mlflow run id>."""
-    from pipeline import tracking  # here: MLflow only where runs:/ is used
-
+    """A training checkpoint's file: null (this config's training run), a path, a shipped model's name, or
+    runs:/<mlflow run id>."""
     if ref is None:
         path = model_dir(cfg) / "last.pt"
         if not path.exists():
@@ -155,10 +164,13 @@ def resolve_checkpoint(cfg, ref: str | None) -> Path:
         except FileNotFoundError as err:
             raise CheckpointError(str(err)) from None
     path = Path(ref).expanduser()
-    if not path.is_file():
-        raise CheckpointError(f"{ref}: no such file (give a last.pt written by `lfcc train`, runs:/RUN_ID, "
-                              f"or dlf:WEIGHTS_FILE for the published reference weights)")
-    return path
+    if path.is_file():
+        return path
+    if "/" not in ref and path.suffix != ".pt":  # a shipped model's short name
+        return registry.resolve(ref)
+    raise CheckpointError(f"{ref}: no such file (give a last.pt written by `lfcc train`, a shipped model's name "
+                          f"({', '.join(registry.names()) or 'none shipped'}), runs:/RUN_ID, or dlf:WEIGHTS_FILE "
+                          f"for the published reference weights)")
 
 
 def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
@@ -172,4 +184,7 @@ def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
                                   f"published state_dict, e.g. dlf:pretrained_model_weights.pt)")
         return published_model(path, runtime), str(path)
     path = resolve_checkpoint(cfg, None if ref is None else str(ref))
-    return trained_model(path, runtime), str(path)
+    model = trained_model(path, runtime)
+    if path.parent == registry.MODELS_DIR:  # tables name a shipped model by its name, not its run's
+        model.label = model.title = path.stem
+    return model, str(path)

@@ -22,12 +22,12 @@ def model_config(model_cfg) -> ModelConfig:
 
 
 def build_model(model_cfg) -> CConvNet:
-    shape = model_config(model_cfg)
-    if shape.name == "pcnn":
-        window = shape.window == "poly6"
-        return CConvNet(shape, conv_factory=lambda cin, cout: PCNNConv(cin, cout, shape.extent, shape.pcnn_hidden,
+    config = model_config(model_cfg)
+    if config.name == "pcnn":
+        window = config.window == "poly6"
+        return CConvNet(config, conv_factory=lambda cin, cout: PCNNConv(cin, cout, config.extent, config.pcnn_hidden,
                                                                       window))
-    return CConvNet(shape)
+    return CConvNet(config)
 
 
 def torch_device(name: str, key: str = "train.device") -> torch.device:

@@ -54,7 +54,7 @@ def window_steps(net, window: dict, position_gradients: bool = True) -> list[tup
     """The two steps of a training or validation window (n -> n+1 -> n+2): [(x, v, counts), ...], one entry
     only when step 1 went non-finite. The window carries pos0, vel0, box, box_normals, dt, gravity and, for a
     network that takes it, viscosity."""
-    viscosity = window["viscosity"] if net.shape.use_viscosity else None
+    viscosity = window["viscosity"] if net.config.use_viscosity else None
 
     def one(pos, vel):
         return step(net, pos, vel, window["box"], window["box_normals"], viscosity, window["dt"], window["gravity"],

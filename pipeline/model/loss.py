@@ -1,4 +1,4 @@
-"""The loss of eqs. 16-17 (NOTES §4) over the two steps of a window."""
+"""The loss of eqs. 16-17 (reference-notes §4) over the two steps of a window."""
 from __future__ import annotations
 
 import torch

@@ -2,7 +2,7 @@
 
 Our rows come from the newest finished `lfcc eval` run of each model (MLflow) on one
 data set and split. Paper numbers: Table 1 "Our data" and Table 2 of Ummenhofer et al.
-(2020), measured on an RTX 2080Ti (NOTES §6).
+(2020), measured on an RTX 2080Ti (reference-notes §6).
 """
 from __future__ import annotations
 

@@ -17,10 +17,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.timing import fit_power_law, machine
+from pipeline import tables
+from pipeline.config import ModelConfig
+from pipeline.evaluate.protocol import WARMUP, Stepper
 from pipeline.groundtruth.jobs import run_worker
+from pipeline.model.factory import build_model
+from pipeline.report.accuracy_cost import save
 from pipeline.scenes import boundary, containers, shapes
 from pipeline.scenes.spec import Body, SceneSpec
+from pipeline.scenes.world import GRAVITY
+from pipeline.store.scene import Scene
+from pipeline.timing import fit_power_law, machine, timings_ms
 
 IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
@@ -67,12 +74,6 @@ def dfsph_times(spec: SceneSpec, solver: dict, jobs: Path, repeats: int) -> tupl
 
 def learned_times(job: Path, spec: SceneSpec, repeats: int, threads: int) -> list[float]:
     """ms per inference step of the paper's network (untrained weights: the cost does not depend on them)."""
-    from pipeline.config import ModelConfig
-    from pipeline.evaluate.protocol import WARMUP, Scene, Stepper
-    from pipeline.timing import timings_ms
-    from pipeline.model.factory import build_model
-    from pipeline.scenes.world import GRAVITY
-
     container = containers.get(spec.container)
     points, normals = boundary.sample_surface(*container.mesh(), spec.particle_radius, spec.seed)
     pos, vel = np.load(job / "positions.npy")[-1:], np.load(job / "velocities.npy")[-1:]
@@ -119,8 +120,6 @@ def measure(scfg, solver: dict, template: SceneSpec, out: Path) -> dict:
 
 
 def markdown(measured: dict) -> str:
-    from pipeline import tables
-
     series = measured["series"]
     counts = next(iter(series.values()))["particles"]
     header = ["fluid particles", *(f"{name} (ms per frame)" for name in series)]
@@ -144,8 +143,6 @@ def plot(measured: dict, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from pipeline.report.accuracy_cost import save
 
     fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
     for name, s in measured["series"].items():

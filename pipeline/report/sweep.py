@@ -36,7 +36,7 @@ from pipeline.timing import machine
 from pipeline.config import ModelConfig, SolverConfig
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.jobs import simulate
-from pipeline.train.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
+from pipeline.model.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
 from pipeline.paths import Paths, atomic_write_text, eval_dir, model_dir, safe_name
 from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec

@@ -5,14 +5,14 @@ than one particle radius, or was removed; `leaving` is the share of all particle
 far (initial and emitted) that are out at a frame, `left_total` the share that ever
 were. Energy is the mechanical energy per unit mass, 1/2 |v|^2 + g (y - the container's
 lowest point): without a source it can only fall. Density is eval's SPH estimate from
-the fluid particles (pipeline.evaluate.metrics), every `density_every` frames.
+the fluid particles (pipeline.metrics), every `density_every` frames.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from pipeline.evaluate import metrics
+from pipeline import metrics
 from pipeline.scenes.world import GRAVITY
 from pipeline.rollout.simulate import SHOWN_IDS as SHOWN, Frame
 

@@ -67,7 +67,7 @@ class _ClampedCorrection(torch.nn.Module):
     def __init__(self, net, limit: float):
         super().__init__()
         self.net, self.limit = net, limit
-        self.shape = net.shape
+        self.config = net.config
 
     def geometry(self, pos, box):
         return self.net.geometry(pos, box)
@@ -139,7 +139,7 @@ class Rollout:
         points, normals = self.domain.boundary_particles(spec.particle_radius, spec.seed)
         self.box = torch.from_numpy(points).to(self.device)
         self.box_normals = torch.from_numpy(normals).to(self.device)
-        if viscosity is not None and not net.shape.use_viscosity:
+        if viscosity is not None and not net.config.use_viscosity:
             raise UserInputError("rollout.viscosity needs a model trained with viscosity as an input "
                                  "(model.use_viscosity=true, e.g. +experiment=viscosity_small); this one was not")
         self.initial_viscosity, self.emitted_viscosity = particle_viscosity(
@@ -153,7 +153,7 @@ class Rollout:
 
     def _viscosity(self, nu: np.ndarray) -> torch.Tensor | None:
         """The network's viscosity input, one per particle; None for a model without it."""
-        return torch.from_numpy(nu[:, None]).to(self.device) if self.net.shape.use_viscosity else None
+        return torch.from_numpy(nu[:, None]).to(self.device) if self.net.config.use_viscosity else None
 
     def _leaving(self, pos: np.ndarray) -> np.ndarray:
         gone = pos[:, 1] < self.floor

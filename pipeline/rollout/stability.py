@@ -29,7 +29,7 @@ from pipeline.groundtruth.jobs import simulate
 from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
 from pipeline.rollout.render import Renderer, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
-from pipeline.rollout.stage import guard_settings, load_scene, roll
+from pipeline.rollout.run import guard_settings, load_scene, roll
 from pipeline.scenes.spec import SceneSpec
 
 HEADERS = ["scene", "simulator", "result", "frames", "particles", "first non-finite", "left (total %)",

@@ -1,7 +1,7 @@
 """`lfcc rollout`: the learned simulator on one scene, measured, exported and rendered.
 
 rollout.scene is a SceneSpec JSON or a preset name (conf/rollout/scenes/); the model is
-rollout.checkpoint (pipeline.train.checkpoint.load_model). Outputs go to
+rollout.checkpoint (pipeline.model.checkpoint.load_model). Outputs go to
 <paths.rollouts>/<model label>/<scene id>/ (frames.csv, summary.json, the exports, png/,
 rollout.gif) and to an MLflow rollout run nested under the model's training run. With
 `+suite=...` the stage runs the stability suite instead (pipeline.rollout.stability).
@@ -9,92 +9,21 @@ rollout.gif) and to an MLflow rollout run nested under the model's training run.
 from __future__ import annotations
 
 import json
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
-from tqdm import tqdm
 
 from pipeline import tables, tracking
 from pipeline.timing import machine
-from pipeline.errors import NonFiniteState, UserInputError
-from pipeline.train.checkpoint import load_model
+from pipeline.model.checkpoint import load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import CONF_DIR, atomic_write_text, rollout_dir
-from pipeline.rollout.export import Exporter
-from pipeline.rollout.measure import Measures, csv_rows, speed_bound, summarize
-from pipeline.rollout.render import Renderer, gif, view_bounds
-from pipeline.rollout.simulate import Guards, Rollout
-from pipeline.scenes.spec import SceneSpec, validate
+from pipeline.paths import atomic_write_text, rollout_dir
+from pipeline.rollout import stability
+from pipeline.rollout.measure import csv_rows
+from pipeline.rollout.run import guard_settings, load_scene, roll
+from pipeline.scenes.spec import SceneSpec
 
-PRESETS = CONF_DIR / "rollout" / "scenes"
 CURVES = ("particles", "removed_total", "left_total", "max_speed", "ke", "energy")
-
-
-def scene_file(ref: str | None) -> Path:
-    """A SceneSpec path, or a preset's: rollout.scene=<name> reads conf/rollout/scenes/<name>.json."""
-    presets = sorted(p.stem for p in PRESETS.glob("*.json"))
-    if ref is None:
-        raise UserInputError(f"no scene: set rollout.scene to a SceneSpec JSON or a preset ({', '.join(presets)})")
-    path = Path(ref).expanduser()
-    if path.is_file():
-        return path
-    if (PRESETS / f"{ref}.json").is_file():
-        return PRESETS / f"{ref}.json"
-    raise UserInputError(f"rollout.scene={ref}: neither a file nor a preset; presets: {', '.join(presets)}")
-
-
-def load_scene(ref: str | None) -> SceneSpec:
-    spec = SceneSpec.load(scene_file(ref))
-    validate(spec)
-    return spec
-
-
-@dataclass
-class Result:
-    rows: list[dict]
-    summary: dict
-    error: NonFiniteState | None
-    frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (ids, pos, vel), kept
-    files: list[Path] = field(default_factory=list)
-    wall_s: float = 0.0
-
-
-def guard_settings(rcfg) -> dict:
-    return {"max_speed": rcfg.max_speed, "max_correction": rcfg.max_correction, "boundary_guard": rcfg.boundary_guard}
-
-
-def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
-         keep: bool = False, density_every: int = 1) -> Result:
-    """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised."""
-    sim = Rollout(net, spec, device, Guards(rcfg.max_speed, rcfg.max_correction, rcfg.boundary_guard), rcfg.domain_box,
-                  rcfg.viscosity)
-    measures = Measures(sim.domain, spec.particle_radius, density_every)
-    exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
-    renderer = (Renderer(sim.domain.meshes(), view_bounds(spec), speed_bound(spec), title)
-                if out is not None and rcfg.render else None)
-    pngs, kept, error = [], [], None
-    start = time.perf_counter()
-    with tqdm(total=steps + 1, desc=spec.scene_id, unit="frame", leave=False) as bar:
-        try:
-            for f in sim.frames(steps):
-                measures.add(f)
-                if exporter:
-                    exporter.add(f)
-                if renderer and f.index % rcfg.render_every == 0:
-                    pngs.append(renderer.png(out / "png" / f"frame_{f.index:05d}.png", f.pos, f.vel,
-                                             f"frame {f.index}, t = {f.time:.2f} s, {len(f.ids)} particles"))
-                if keep:
-                    kept.append((f.ids, f.pos, f.vel))
-                bar.update(1)
-        except NonFiniteState as err:
-            error = err
-    files = exporter.close() if exporter else []
-    if pngs:
-        files.append(gif(pngs, out / "rollout.gif", rcfg.gif_fps))
-    return Result(measures.rows, summarize(measures.rows, error), error, kept, files, time.perf_counter() - start)
 
 
 def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
@@ -143,9 +72,7 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
 def run(cfg):
     spec = None if cfg.rollout.suite is not None else load_scene(cfg.rollout.scene)  # the cheaper check first
     tm, source = load_model(cfg, cfg.rollout.checkpoint)
-    device = torch_device(cfg.train.device)
+    device = torch_device(cfg.rollout.device)
     if spec is None:
-        from pipeline.rollout import stability
-
         return stability.run_suite(cfg, tm, source, device)
     return rollout_one(cfg, spec, tm, source, device)

@@ -1,6 +1,6 @@
 """Static particles for the network: the container surface, Poisson-disk sampled.
 
-About 1.9 * area / (pi r^2) points (NOTES §5) with unit normals pointing into the
+About 1.9 * area / (pi r^2) points (reference-notes §5) with unit normals pointing into the
 fluid. Candidates are drawn area-weighted, thinned to a minimum spacing by a
 vectorised maximal independent set (Luby), then trimmed to the target count.
 """

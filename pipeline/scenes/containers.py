@@ -1,6 +1,6 @@
 """The 10 box-like containers, generated in code as closed meshes (outward normals).
 
-Reference frame (NOTES §5): x, z in [-1, 1] m (the cylinder: radius 1.2), y in
+Reference frame (reference-notes §5): x, z in [-1, 1] m (the cylinder: radius 1.2), y in
 [0, 4] m with y up; curved and bumpy floors dip to y = -0.36. Each container is a
 floor height field h(x, z) inside a footprint (square or disc), walls, and a lid.
 """

@@ -49,6 +49,7 @@ class WindowDataset(torch.utils.data.Dataset):
         if not self.scene_ids:
             raise StoreError(f"{self.store_path} has no complete scenes in split {split!r}: build the store with "
                              f"`lfcc data` (dataset.num_{split} > 0) or point dataset.store at one that has them")
+        self.particles = {sid: int(manifest[sid]["particles"]) for sid in self.scene_ids}
         windows = [Window(sid, n) for sid in self.scene_ids
                    for n in range(manifest[sid]["frames"] - window + 1)]
         self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
@@ -61,6 +62,19 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def __len__(self) -> int:
         return len(self.windows)
+
+    def fingerprint(self) -> str:
+        """The split's content (Store.fingerprint)."""
+        return Store(self.store_path).fingerprint(self.scene_ids)
+
+    def mean_particles(self) -> float:
+        """Fluid particles per window, averaged over the windows."""
+        return sum(self.particles[w.scene_id] for w in self.windows) / len(self.windows)
+
+    def spread(self, count: int) -> list[int]:
+        """Indices of up to `count` windows evenly spaced over the split (every scene, start to end)."""
+        n = len(self.windows)
+        return sorted({k * n // min(count, n) for k in range(min(count, n))})
 
     def order(self, epoch: int) -> list[Key]:
         """The epoch's keys in training order; the same in every process for the same (seed, epoch)."""

@@ -205,6 +205,13 @@ class Store:
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
 
+    def fingerprint(self, scene_ids: list[str]) -> str:
+        """What the scenes hold, in 16 hex digits: their ids, splits, sizes and array checksums. A training run
+        records it, so resuming on data that changed under the same store path is caught."""
+        entries = self.manifest()["scenes"]
+        content = [[sid, entries[sid], dict(self.open_scene(sid).attrs).get("checksums")] for sid in scene_ids]
+        return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
+
     def read_array(self, group, scene_id: str, name: str) -> np.ndarray:
         """A whole array of a scene; StoreError naming it if it cannot be read."""
         try:

@@ -1,10 +1,10 @@
-"""The training loop of `lfcc train` (NOTES §4) on the zarr store.
+"""The training loop of `lfcc train` (reference-notes §4) on the zarr store.
 
 Loss of eqs. 16-17 over two steps (pipeline.model.loss), Adam with the step schedule,
 batches of scenes with different particle counts (a list), random rotation about y.
 Batches come through a DataLoader with train.num_workers workers (pipeline.train.batches): the
 same windows in the same order for any number; the share of wall time spent waiting for them is
-logged (data_wait_fraction) and printed at the end. Checkpoints (pipeline.train.checkpoint) are
+logged (data_wait_fraction) and printed at the end. Checkpoints (pipeline.model.checkpoint) are
 written every train.checkpoint_every iterations and a rerun resumes from the last one with the same schedule, if its config differs only in
 keys safe to change (train.resume says what else to do). A checkpoint is written only when its
 weights and their loss are finite, and a non-finite loss or weights stop training, keeping the
@@ -23,26 +23,31 @@ import torch.distributed as dist
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
-from pipeline.config import flatten
+from pipeline.dotted import flatten
 from pipeline.errors import ConfigError, StageFailed, UserInputError
-from pipeline.evaluate.metrics import mean_distance_mm
+from pipeline.metrics import mean_distance_mm
 from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import window_steps
 from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
 from pipeline.train.batches import Batches, to_device
-from pipeline.train.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
+from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
+from pipeline.train.progress import Clock, Curve, cores_used, duration, expected_seconds, load1
 
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
 # (train.num_workers changes who reads the windows, not which; stage: a key only old checkpoints carry)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
-                  "train.num_workers", "train.resume", "tracking", "paths", "stage",
+                  "train.num_workers", "train.resume", "train.validate_windows", "tracking", "paths", "stage",
                   "model.precision", "model.chunk_queries")
 
 
 def lr_factor(iteration: int, total: int, schedule: str) -> float:
-    """x1 until half-way, then halved at 50/60/70/80/90 % (reference: 5 halvings; paper: 6)."""
+    """x1 until half-way, then halved at 50/60/70/80/90 % (reference: 5 halvings; paper: 6); cosine: from
+    x1 down to the reference's final x1/32 along half a cosine over the run."""
+    if schedule == "cosine":
+        final = 0.5 ** 5
+        return final + (1 - final) * 0.5 * (1 + math.cos(math.pi * min(iteration / total, 1.0)))
     marks = [0.5, 0.6, 0.7, 0.8, 0.9] + ([0.95] if schedule == "paper" else [])
     return 0.5 ** sum(iteration >= m * total for m in marks)
 
@@ -66,8 +71,10 @@ def set_aside(ckdir: Path) -> Path:
     return kept
 
 
-def resume(last: Path, cfg, model, opt, sched, rank: int = 0) -> dict:
-    """Load last.pt into model, optimiser and scheduler as train.resume says; the state resumed from, or {}."""
+def resume(last: Path, cfg, model, opt, sched, rank: int = 0, fingerprint: str | None = None) -> dict:
+    """Load last.pt into model, optimiser and scheduler as train.resume says; the state resumed from, or {}.
+    A checkpoint trained on other data under the same store path (its fingerprint differs) resumes only
+    with train.resume=changed."""
     t = cfg.train
     if t.resume == "never" or not last.exists():
         if t.resume == "never" and rank == 0 and last.exists():  # rank 0 alone moves files
@@ -81,6 +88,12 @@ def resume(last: Path, cfg, model, opt, sched, rank: int = 0) -> dict:
     if not isinstance(state.get("config"), str):
         raise CheckpointError(f"{last}: checkpoint lacks its training config; {afresh}")
     changed = changed_keys(state["config"], cfg)
+    trained_on = state.get("data_fingerprint")
+    if trained_on not in (None, fingerprint) and t.resume != "changed":
+        raise UserInputError(f"{last} was trained on other data than {cfg.dataset.store} holds now (its train "
+                             f"split's content changed: fingerprint {trained_on}, now {fingerprint}): resume on "
+                             f"the new data (train.resume=changed), {afresh}, or name a new run "
+                             f"(tracking.run_name=...)")
     if changed and t.resume != "changed":
         named = ", ".join(changed[:8]) + (f" and {len(changed) - 8} more" if len(changed) > 8 else "")
         raise UserInputError(f"{last} was trained with a different config (changed: {named}): resume it with "
@@ -121,13 +134,11 @@ def _distributed() -> tuple[int, int]:
 
 
 @torch.no_grad()
-def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) -> dict[str, float]:
-    """Mean n+1 / n+2 particle distance in mm on up to `limit` validation windows."""
+def validation_errors(model, dataset: WindowDataset, device, limit: int = 32) -> dict[str, float]:
+    """Mean n+1 / n+2 particle distance in mm on up to `limit` validation windows spread over the split."""
     errs = [[], []]
-    for k, s in enumerate(dataset):
-        if k >= limit:
-            break
-        s = to_device(s, device)
+    for index in dataset.spread(limit):
+        s = to_device(dataset[(index, None)], device)
         predicted = window_steps(model, s)
         if len(predicted) < 2:  # step 1 diverged: no step 2 from non-finite positions
             errs[0].append(math.inf)
@@ -136,6 +147,39 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 16) ->
         errs[0].append(mean_distance_mm(predicted[0][0], s["pos1"]))
         errs[1].append(mean_distance_mm(predicted[1][0], s["pos2"]))
     return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}
+
+
+def measured_iteration_s(model, data: WindowDataset, tcfg, device) -> float:
+    """Seconds one iteration should take on this machine: a forward and backward pass on a batch of
+    windows spread over the split (after one untimed pass), scaled to the split's mean particle count.
+    Gradients are dropped, so the run trains as if it had not been measured."""
+    picked = [data.windows[i] for i in data.spread(tcfg.batch_size)]
+    batch = [to_device(data.sample(w), device) for w in picked]
+
+    def one_pass() -> None:
+        batch_loss(model, batch, tcfg).backward()
+        model.zero_grad(set_to_none=True)
+
+    one_pass()  # first calls pay for allocation and lazy set-up
+    t0 = time.perf_counter()
+    one_pass()
+    seconds = (time.perf_counter() - t0) * tcfg.batch_size / len(batch)
+    return seconds * data.mean_particles() / (sum(data.particles[w.scene_id] for w in picked) / len(picked))
+
+
+def announce(model, data: WindowDataset, valid: WindowDataset | None, tcfg, start: int, device, world: int) -> float:
+    """Print, before the first iteration, how long the run expects to take; the expected seconds."""
+    iteration_s = measured_iteration_s(model, data, tcfg, device)
+    validation_s = 0.0
+    if valid is not None:
+        t0 = time.perf_counter()
+        validation_errors(model, valid, device, limit=1)
+        validation_s = (time.perf_counter() - t0) * len(valid.spread(tcfg.validate_windows))
+    expected = expected_seconds(iteration_s, validation_s, start, tcfg.iterations, tcfg.validate_every)
+    print(f"lfcc train: {tcfg.iterations - start:,} iterations at batch {tcfg.batch_size} on "
+          f"{data.mean_particles():,.0f} fluid particles a window: expect about {duration(expected)} on "
+          f"{cores_used(world)} core(s) ({iteration_s:.2f} s an iteration, measured now; load {load1()})", flush=True)
+    return expected
 
 
 def train(cfg, run) -> Path:
@@ -153,7 +197,8 @@ def train(cfg, run) -> Path:
                          shard=(rank, world))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
-    state = resume(last, cfg, model, opt, sched, rank)
+    fingerprint = data.fingerprint()
+    state = resume(last, cfg, model, opt, sched, rank, fingerprint)
     start, epoch, taken = (state["iteration"], state["epoch"], state["taken"]) if state else (0, 0, 0)
     if state and rank == 0:
         print(f"lfcc train: resuming from {last} at iteration {start}")
@@ -161,6 +206,28 @@ def train(cfg, run) -> Path:
         valid = WindowDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
     except ValueError:
         valid = None
+    if rank == 0 and start < t.iterations:
+        run.log_metrics({"expected_seconds": announce(model, data, valid, t, start, device, world)}, step=start)
+    curve = Curve(ckdir / "curve.csv", start) if rank == 0 else None
+    clock, losses = Clock(state.get("wall_seconds", 0.0) if state else 0.0), []
+
+    def progress() -> dict:  # what a checkpoint carries beyond the training state
+        return {"wall_seconds": clock.seconds(), "data_fingerprint": fingerprint}
+
+    curve_metrics = ("valid_n1_mm", "valid_n2_mm", "wall_s", "core_hours")
+    for row in curve.rows if curve else []:  # a resumed piece's run holds the whole curve, as the model's run
+        run.log_metrics({k: float(row[k]) for k in curve_metrics}, step=int(row["iteration"]))
+
+    def record(iteration: int) -> None:  # one point of the time-to-accuracy curve: MLflow and curve.csv
+        wall = clock.seconds()
+        row = {"iteration": iteration, "samples": iteration * t.batch_size * world, "wall_s": round(wall, 1),
+               "core_hours": round(wall * cores_used(world) / 3600, 4),
+               **validation_errors(model, valid, device, t.validate_windows),
+               "loss": sum(losses) / len(losses) if losses else math.nan, "lr": sched.get_last_lr()[0], "load1": load1()}
+        losses.clear()
+        run.log_metrics({k: row[k] for k in curve_metrics}, step=iteration)
+        curve.add(row)
+
     with Batches(data, t.batch_size, epoch, taken, t.num_workers, device) as batches:
         bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
         t0, done = time.perf_counter(), 0
@@ -181,6 +248,7 @@ def train(cfg, run) -> Path:
             opt.step()
             sched.step()
             done += 1
+            losses.append(value)
             elapsed = time.perf_counter() - t0
             run.log_metrics({"loss": value, "lr": sched.get_last_lr()[0], "it_per_s": done / elapsed,
                              "data_wait_fraction": batches.wait_s / elapsed}, step=it + 1)
@@ -192,19 +260,21 @@ def train(cfg, run) -> Path:
                 run.log_metric("nonfinite_at", it + 1)
                 raise StageFailed(f"{problem} after iteration {it + 1} (lower train.lr?); stopping. {_kept(last)}")
             if validate:
-                run.log_metrics(validation_errors(model, valid, device), step=it + 1)
+                record(it + 1)
             if keep:
-                save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id)
+                save_checkpoint(last, model, opt, sched, it + 1, batches, cfg, run.run_id, progress())
         bar.close()
     final = ckdir / "model.pt"
     if rank == 0:
         if done:
             print(_summary(done, time.perf_counter() - t0, batches.wait_s, t.num_workers))
         if not last.exists():
-            save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg, run.run_id)
+            save_checkpoint(last, model, opt, sched, t.iterations, batches, cfg, run.run_id, progress())
         save_weights(final, model)
+        if valid is not None and (not curve.rows or int(curve.rows[-1]["iteration"]) != t.iterations):
+            record(t.iterations)
         if valid is not None:
-            run.log_metrics(validation_errors(model, valid, device), step=t.iterations)
+            run.log_artifact(curve.path, "curve")
         run.log_artifact(last, "checkpoints")
         run.log_artifact(final, "model")
     if world > 1:

@@ -1,0 +1,58 @@
+"""model: the network's shape and how it runs."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pipeline.config.checks import choice, positive
+from pipeline.errors import ConfigError
+
+
+@dataclass
+class ModelConfig:
+    """The network's shape: CConvNet takes it; its convolution keys (kernel_size ... normalize) are ConvOptions'
+    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/test_config.py holds them
+    equal: this module imports no torch)."""
+
+    name: str = "cconv"  # cconv | pcnn
+    kernel_size: list[int] = field(default_factory=lambda: [4, 4, 4])
+    channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])
+    particle_radius: float = 0.025
+    radius_scale: float = 1.5  # filter extent = radius_scale * 6 * particle_radius
+    interpolation: str = "linear"
+    mapping: str = "ball_to_cube_volume_preserving"
+    align_corners: bool = True
+    window: str = "poly6"
+    normalize: bool = False
+    use_viscosity: bool = False
+    pcnn_hidden: int = 32
+    # How inference runs, not what was learned (RUNTIME_KEYS: a checkpoint's stored values give way to the
+    # command line's). bf16: the convolutions' GEMMs on bf16 operands, fp32 accumulation (fp32 where the CPU
+    # has no native bf16); training refuses it. chunk_queries > 0: a frame of more fluid particles than that
+    # runs search, geometry and convolution per chunk of that many, so its pairs never all exist at once
+    # (large frames; the same bits as the whole frame); 0: always the whole frame.
+    precision: str = "fp32"  # fp32 | bf16
+    chunk_queries: int = 0
+
+    def __post_init__(self) -> None:
+        from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
+
+        choice("model.name", self.name, ("cconv", "pcnn"))
+        choice("model.precision", self.precision, ("fp32", "bf16"))
+        if self.chunk_queries < 0:
+            raise ConfigError(f"model.chunk_queries={self.chunk_queries} must be >= 0 (0: no chunking)")
+        choice("model.interpolation", self.interpolation, INTERPOLATIONS)
+        choice("model.mapping", self.mapping, MAPPINGS)
+        choice("model.window", self.window, WINDOWS)
+        if len(self.kernel_size) != 3 or min(self.kernel_size) < 1:
+            raise ConfigError(f"model.kernel_size={self.kernel_size} must be three ints >= 1")
+        if len(self.channels) != 4 or min(self.channels) < 1 or self.channels[-1] != 3:
+            raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
+        positive("model.particle_radius", self.particle_radius)
+        positive("model.radius_scale", self.radius_scale)
+
+    RUNTIME_KEYS = ("precision", "chunk_queries")
+
+    @property
+    def extent(self) -> float:
+        """Filter ball diameter: 1.5 * 6 * r = 0.225 m for the paper's network."""
+        return self.radius_scale * 6 * self.particle_radius

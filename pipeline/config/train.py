@@ -1,0 +1,40 @@
+"""train: the training recipe (conf/train/paper.yaml is these defaults, cpu.yaml the CPU recipe)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.config.checks import choice, positive
+
+
+@dataclass
+class TrainConfig:
+    iterations: int = 50000
+    batch_size: int = 16
+    lr: float = 1e-3
+    adam_eps: float = 1e-6
+    # reference (halvings from half-way, ends 3.125e-5) | paper (one more halving, 1.56e-5) | cosine (to 3.125e-5)
+    lr_schedule: str = "reference"
+    loss_gamma: float = 0.5
+    neighbor_scale: float = 40.0
+    naive_loss: bool = False
+    position_gradients: bool = True
+    checkpoint_every: int = 1000
+    validate_every: int = 1000
+    validate_windows: int = 32  # validation windows, spread over the valid split (the time-to-accuracy curve)
+    shuffle_buffer: int = 512
+    seed: int = 0
+    device: str = "cpu"
+    # processes loading batches while the main one trains (0: it loads them itself); any number gives the
+    # same windows in the same order, so a run resumes with another
+    num_workers: int = 0
+    # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
+    # changed (resume with the new values), never (move the old files aside and start afresh)
+    resume: str = "auto"
+
+    def __post_init__(self) -> None:
+        choice("train.lr_schedule", self.lr_schedule, ("reference", "paper", "cosine"))
+        choice("train.resume", self.resume, ("auto", "changed", "never"))
+        for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
+                    "checkpoint_every", "validate_every", "validate_windows", "shuffle_buffer"):
+            positive(f"train.{key}", getattr(self, key))
+        positive("train.num_workers", self.num_workers, strict=False)
