@@ -78,7 +78,7 @@ class FrozenGeometry(torch.nn.Module):
 
     def __init__(self, net):
         super().__init__()
-        self.net, self.shape, self.recorded, self.calls = net, net.shape, [], None
+        self.net, self.config, self.recorded, self.calls = net, net.config, [], None
 
     def geometry(self, pos, box):
         if self.calls is None:

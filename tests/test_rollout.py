@@ -98,7 +98,7 @@ class PlantedNaN(torch.nn.Module):
     def __init__(self, at: int, which: list[int]):
         super().__init__()
         self.inner, self.at, self.which, self.calls = zero_net(), at, which, 0
-        self.shape = self.inner.shape
+        self.config = self.inner.config
 
     def geometry(self, pos, box):
         return self.inner.geometry(pos, box)

@@ -19,7 +19,7 @@ class SeenViscosity(torch.nn.Module):
     def __init__(self, use_viscosity=True):
         super().__init__()
         self.net = CConvNet(ModelConfig(channels=list(SMALL.channels), use_viscosity=use_viscosity))
-        self.shape, self.seen = self.net.shape, []
+        self.config, self.seen = self.net.config, []
 
     def geometry(self, pos, box):
         return self.net.geometry(pos, box)

@@ -91,7 +91,7 @@ class Open3DNetwork(CConvNet):
     """The same network (CConvNet's forward, weights copied from `net`) on Open3D's layers."""
 
     def __init__(self, ml3d, net: CConvNet):
-        super().__init__(net.shape, conv_factory=lambda cin, cout: Open3DConv(ml3d, cin, cout, net.shape))
+        super().__init__(net.config, conv_factory=lambda cin, cout: Open3DConv(ml3d, cin, cout, net.config))
         self.radius_search = ml3d.layers.FixedRadiusSearch(return_distances=True, ignore_query_point=True)
         with torch.no_grad():
             for name, module in net.named_children():
