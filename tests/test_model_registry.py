@@ -21,7 +21,7 @@ def shipped(evaluated, tmp_path, monkeypatch):
     last = root / "checkpoints" / "tiny-v1" / "default" / "last.pt"
     fields = {"dataset": {"name": "tiny"}, "recipe": {"batch_size": 1}, "commit": "test", "training": {},
               "metrics": {}}
-    registry.ship("tiny-model", last, fields)
+    registry.ship("tiny-model", load_checkpoint(last), fields)
     return models, last, store
 
 

@@ -41,7 +41,8 @@ def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches, cfg,
                     progress: dict | None = None) -> None:
     """last.pt: everything a rerun resumes from (the data position from batches.epoch and .taken; `progress`:
     plain values such as the run's wall seconds so far and its data's fingerprint), atomically."""
-    state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration, "model": model.state_dict(),
+    state = {"format": FORMAT, "version": VERSION, "run_id": run_id, "iteration": iteration,
+             "model": model.state_dict(),
              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
              "taken": batches.taken, "torch_rng": torch.get_rng_state(), **(progress or {}),
              "config": OmegaConf.to_yaml(cfg, resolve=True)}
@@ -188,3 +189,12 @@ def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
     if path.parent == registry.MODELS_DIR:  # tables name a shipped model by its name, not its run's
         model.label = model.title = path.stem
     return model, str(path)
+
+
+if __name__ == "__main__":  # python -m pipeline.model.checkpoint NAME CHECKPOINT CARD_FIELDS.json
+    import json
+    import sys
+
+    if len(sys.argv) != 4:
+        sys.exit("usage: python -m pipeline.model.checkpoint NAME CHECKPOINT CARD_FIELDS.json")
+    print(registry.ship(sys.argv[1], load_checkpoint(Path(sys.argv[2])), json.loads(Path(sys.argv[3]).read_text())))

@@ -4,14 +4,13 @@ Each lives in the repository's models/ folder as two files: `<name>.pt`, the tra
 config it was trained with (an lfcc model file: the checkpoint without its optimiser state, loaded
 with weights_only=True), and `<name>.json`, its model card: the file's sha256 and size, the data set
 and its settings, the recipe, the commit, wall time and load, and the metrics measured on it. A model
-whose file does not match its card is refused. `python -m pipeline.model.registry NAME CHECKPOINT
+whose file does not match its card is refused. `python -m pipeline.model.checkpoint NAME CHECKPOINT
 CARD_FIELDS.json` ships a trained run's last.pt under NAME.
 """
 from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from pathlib import Path
 
 import torch
@@ -79,19 +78,16 @@ def model_state(checkpoint: dict) -> dict:
             "config": checkpoint["config"], "iteration": checkpoint["iteration"], "run_id": checkpoint.get("run_id")}
 
 
-def ship(name: str, checkpoint: Path, fields: dict, models_dir: Path | None = None) -> Path:
-    """models/<name>.pt from a training run's last.pt and models/<name>.json, its card (fields: the card's
-    dataset, recipe, commit, training and metrics)."""
+def ship(name: str, checkpoint: dict, fields: dict, models_dir: Path | None = None) -> Path:
+    """models/<name>.pt from a training run's checkpoint (as load_checkpoint read it) and models/<name>.json,
+    its card (fields: the card's dataset, recipe, commit, training and metrics), with <name>.md beside it."""
     safe_name("model name", name, UserInputError)
     models_dir = models_dir or MODELS_DIR
-    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or state.get("format") != "lfcc.checkpoint" or "config" not in state:
-        raise UserInputError(f"{checkpoint}: not a checkpoint written by `lfcc train` (its run's last.pt)")
     path = models_dir / f"{name}.pt"
     with atomic_file(path) as tmp:
-        torch.save(model_state(state), tmp)
+        torch.save(model_state(checkpoint), tmp)
     entry = {"name": name, "file": path.name, "sha256": sha256(path), "bytes": path.stat().st_size,
-             "iteration": int(state["iteration"]), **fields}
+             "iteration": int(checkpoint["iteration"]), **fields}
     fields = {k: entry.get(k) for k in CARD_FIELDS}
     atomic_write_text(models_dir / f"{name}.json", json.dumps(fields, indent=1) + "\n")
     atomic_write_text(models_dir / f"{name}.md", card_markdown(fields))
@@ -112,8 +108,3 @@ def card_markdown(fields: dict) -> str:
         lines.append("")
     return "\n".join(lines)
 
-
-if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        sys.exit("usage: python -m pipeline.model.registry NAME CHECKPOINT CARD_FIELDS.json")
-    print(ship(sys.argv[1], Path(sys.argv[2]), json.loads(Path(sys.argv[3]).read_text())))
