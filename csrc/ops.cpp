@@ -1,11 +1,14 @@
 // Schemas of the namespace `lfcc`. Semantics, shapes and dtypes: radius_search/radius_search.h
 // and cconv/cconv.h. Kernels are registered per backend in the *_cpu.cpp files (later
 // *_cuda.cu beside them); autograd and fake kernels are registered from Python
-// (pipeline/ops/registration.py).
+// (pipeline/ops/registration.py). The ops that take no tensor (build_info, cpu_features) have one
+// kernel for every backend, given with their schema here.
 #include <Python.h>
 #include <torch/library.h>
 
 #include <string>
+
+#include "cpu_features.h"
 
 #ifndef LFCC_BUILD_INFO
 #define LFCC_BUILD_INFO "unknown build"
@@ -50,6 +53,7 @@ TORCH_LIBRARY(lfcc, m) {
   m.def("panel_mm(Tensor a, Tensor b, Tensor? c=None, bool avx512=True) -> Tensor");  // cconv/panel_gemm.h
   m.def("panel_mm_bf16(Tensor a, Tensor b) -> Tensor");  // cconv/panel_gemm.h
   m.def("build_info() -> str", &build_info);
+  m.def("cpu_features() -> str[]", &cpu_feature_names);  // cpu_features.h
 }
 
 }  // namespace lfcc

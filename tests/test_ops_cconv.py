@@ -1,7 +1,6 @@
 """Continuous convolution: values against the slow reference, gradients by gradcheck."""
 import dataclasses
 import itertools
-import platform
 import sys
 
 import pytest
@@ -169,7 +168,7 @@ def assert_float32_apply_matches_float64(cin, cout, options, n_out, seed):
     return geo.corner_index
 
 
-@pytest.mark.skipif(platform.machine() != "x86_64", reason="panel_gemm.h's tiles are AVX2 (x86-64) code")
+@pytest.mark.skipif("avx2_fma" not in _ext.cpu_features(), reason="panel_gemm.h's tiles are AVX2 code")
 @pytest.mark.parametrize("m, k, n", [(1, 1, 16), (5, 3, 16), (6, 257, 48), (13, 600, 32), (101, 40, 64)])
 @pytest.mark.parametrize("transposed", [False, True], ids=["a", "a_t"])
 def test_panel_gemm_matches_float64_and_keeps_each_rows_bits(m, k, n, transposed):
@@ -189,11 +188,7 @@ def test_panel_gemm_matches_float64_and_keeps_each_rows_bits(m, k, n, transposed
 
 
 def has_avx512_bf16() -> bool:
-    try:
-        flags = open("/proc/cpuinfo").read().split()
-    except OSError:
-        return False
-    return "avx512f" in flags and "avx512_bf16" in flags
+    return {"avx2_fma", "avx512f", "avx512bf16"} <= set(_ext.cpu_features())
 
 
 @pytest.mark.skipif(not has_avx512_bf16(), reason="lfcc::panel_mm_bf16 runs AVX512-BF16 instructions")
@@ -488,7 +483,7 @@ def test_opcheck_passes_for_every_op():
                   torch.randn(12, 2, dtype=F64, requires_grad=True), cidx, cw.requires_grad_(), nb.index,
                   nb.row_splits)
     torch.library.opcheck(torch.ops.lfcc.cconv_apply.default, apply_args)
-    if platform.machine() == "x86_64":
+    if "avx2_fma" in _ext.cpu_features():
         torch.library.opcheck(torch.ops.lfcc.panel_mm.default, (torch.randn(7, 5), torch.randn(5, 16)),
                               test_utils=("test_schema", "test_faketensor"))
     if has_avx512_bf16():

@@ -1,6 +1,5 @@
 """lfcc::cconv_tap_order: a geometry's entries sorted by tap once, shared by the applies on it."""
 import dataclasses
-import platform
 
 import pytest
 import torch
@@ -76,9 +75,8 @@ def test_with_tap_order_sorts_only_where_a_kernel_reads_the_order(monkeypatch):
     geo, _ = scene()
     geo64, _ = scene(dtype=torch.float64)
     assert with_tap_order(geo64) is geo64
-    vector_rows = torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
-    assert (with_tap_order(geo).tap_order is not None) == vector_rows
-    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")
+    assert (with_tap_order(geo).tap_order is not None) == ("avx2_fma" in _ext.cpu_features())
+    monkeypatch.setattr(_ext, "cpu_features", lambda: ())  # as under ATEN_CPU_CAPABILITY=default
     assert with_tap_order(geo) is geo
 
 
@@ -121,7 +119,7 @@ def test_opcheck_passes_for_the_tap_order_and_an_apply_on_it():
                                                     False, order.splits, order.weight, order.neighbor))
 
 
-@pytest.mark.skipif(platform.machine() != "x86_64", reason="the tap-ordered rows are AVX2 (x86-64) code")
+@pytest.mark.skipif("avx2_fma" not in _ext.cpu_features(), reason="the tap-ordered rows are AVX2 code")
 def test_an_apply_given_a_tap_order_sums_its_entries():
     geo, _ = scene()
     order = sorted_by_tap(geo).tap_order

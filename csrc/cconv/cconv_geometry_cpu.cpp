@@ -7,8 +7,8 @@
 #include <type_traits>
 #include <vector>
 
+#include "../cpu_features.h"
 #include "cconv.h"
-#include "cpu_kernels.h"
 #include "geometry_avx2.h"
 
 namespace lfcc {
@@ -124,7 +124,7 @@ struct ForwardData {
         w(cw.data_ptr<T>()) {}
 };
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#ifdef LFCC_X86_64
 // geometry_forward<float> eight pairs at a time (geometry_avx2.h), with the same bits
 void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
   const ForwardData<float> D(in, cidx, cw);
@@ -160,8 +160,8 @@ void geometry_forward_avx2(const GeometryOptions& o, const GeometryInputs& in, a
 
 template <typename T>
 void geometry_forward(const GeometryOptions& o, const GeometryInputs& in, at::Tensor& cidx, at::Tensor& cw) {
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  if (std::is_same<T, float>::value && avx2_kernels() && geometry8_covers(o))
+#ifdef LFCC_X86_64
+  if (std::is_same<T, float>::value && cpu_features().avx2_fma && geometry8_covers(o))
     return geometry_forward_avx2(o, in, cidx, cw);
 #endif
   const ForwardData<T> D(in, cidx, cw);

@@ -25,7 +25,7 @@
 
 namespace lfcc {
 
-// The CPU runs the kernel: avx2_kernels() (cpu_kernels.h).
+// The CPU runs the kernel: cpu_features().avx2_fma (cpu_features.h).
 bool panel_gemm_supported();
 
 // The apply op's fp32 GEMMs with n output columns run on it: supported and n % 16 == 0.

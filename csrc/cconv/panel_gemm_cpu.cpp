@@ -1,6 +1,6 @@
 // The AVX2 and AVX-512 kernels of panel_gemm.h. Compiled for their instruction sets by function
 // attributes, not build flags, so a portable build (LFCC_PORTABLE=1) keeps them and the op picks
-// one at run time.
+// one at run time (cpu_features.h).
 #include "panel_gemm.h"
 
 #include <ATen/Parallel.h>
@@ -10,11 +10,10 @@
 #include <cstring>
 #include <optional>
 
-#include "cpu_kernels.h"
+#include "../cpu_features.h"
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#ifdef LFCC_X86_64
 #include <immintrin.h>
-#define LFCC_PANEL_GEMM 1
 #endif
 
 namespace lfcc {
@@ -61,9 +60,9 @@ at::Tensor pack_panels_bf16(const at::Tensor& B) {
   return panels;
 }
 
-#ifdef LFCC_PANEL_GEMM
+#ifdef LFCC_X86_64
 
-bool panel_gemm_supported() { return avx2_kernels(); }
+bool panel_gemm_supported() { return cpu_features().avx2_fma; }
 
 bool panel_gemm_preferred(int64_t n) { return panel_gemm_supported() && n % kPanel == 0; }
 
@@ -127,10 +126,7 @@ constexpr Tile kTiles512[kTileRows512 + 1] = {
     nullptr, tile512<1, NP>, tile512<2, NP>, tile512<3, NP>, tile512<4, NP>, tile512<5, NP>, tile512<6, NP>,
     tile512<7, NP>, tile512<8, NP>, tile512<9, NP>, tile512<10, NP>, tile512<11, NP>, tile512<12, NP>};
 
-bool has_avx512() {
-  static const bool cpu = __builtin_cpu_supports("avx512f");
-  return cpu;
-}
+bool has_avx512() { return cpu_features().avx512f; }
 
 // bf16 with AVX512-BF16: one R x 32 tile (R <= 12) over two adjacent panels (NP = 2; the last
 // alone where N % 32 == 16) and k-pairs [0, pairs): vdpbf16ps adds a[2j] * b[2j] + a[2j + 1] * b[2j + 1]
@@ -193,8 +189,7 @@ void panel_gemm(const float* A, int64_t a_row, int64_t a_col, const float* panel
 }
 
 bool panel_gemm_bf16_supported() {
-  static const bool cpu = panel_gemm_supported() && has_avx512() && __builtin_cpu_supports("avx512bf16");
-  return cpu;
+  return panel_gemm_supported() && has_avx512() && cpu_features().avx512bf16;
 }
 
 void panel_gemm_bf16(const c10::BFloat16* A, int64_t lda, const c10::BFloat16* panels, int64_t K, int64_t N,

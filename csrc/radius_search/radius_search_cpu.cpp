@@ -10,9 +10,9 @@
 #include <type_traits>
 #include <vector>
 
-#include "../cconv/cpu_kernels.h"
+#include "../cpu_features.h"
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#ifdef LFCC_X86_64
 #include <immintrin.h>
 #endif
 
@@ -124,7 +124,7 @@ class CellGrid {
   std::vector<T> sorted_axis_[3];  // the points' x, y and z in sorted order
 };
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#ifdef LFCC_X86_64
 // For each 8-bit mask, the lanes of its set bits in order: left-packs a vector's hits.
 struct PackTable {
   alignas(32) int32_t lanes[256][8] = {};
@@ -186,12 +186,12 @@ void search(const at::Tensor& points, const at::Tensor& queries, double radius, 
   const CellGrid<T> grid(pts, n, cell_reach(r));
   const T* axis[3] = {grid.sorted_axis(0), grid.sorted_axis(1), grid.sorted_axis(2)};
   // float32 on an AVX2 CPU: 8 candidates per vector (scan_run_avx2), else one at a time
-  const bool vector_scan = std::is_same<T, float>::value && avx2_kernels() && n < (int64_t(1) << 31) - 8;
+  const bool vector_scan = std::is_same<T, float>::value && cpu_features().avx2_fma && n < (int64_t(1) << 31) - 8;
   auto visit = [&](int64_t qi, std::vector<int64_t>& idx, std::vector<T>& d2s, std::vector<int32_t>& pos,
                    std::vector<T>& run_d2) {
     const T* q = qs + 3 * qi;
     grid.for_each_candidate_run(q, [&](int64_t b, int64_t e) {
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#ifdef LFCC_X86_64
       if constexpr (std::is_same<T, float>::value) {
         if (vector_scan) {
           if (pos.size() < size_t(e - b + 8)) {

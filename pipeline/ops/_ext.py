@@ -28,3 +28,13 @@ def build_info() -> str:
     import torch
 
     return torch.ops.lfcc.build_info()
+
+
+@functools.cache
+def cpu_features() -> tuple[str, ...]:
+    """The CPU features the compiled kernels use here (lfcc::cpu_features, csrc/cpu_features.h): some of
+    "avx2_fma", "avx512f", "avx512bf16", "amx_bf16"; none under ATEN_CPU_CAPABILITY=default (scalar kernels)."""
+    load()
+    import torch
+
+    return tuple(torch.ops.lfcc.cpu_features())

@@ -202,8 +202,7 @@ def with_tap_order(geometry: Geometry, options: ConvOptions = ConvOptions()) -> 
     Unchanged where nothing would read the order: weights not float32, not on the CPU, or a CPU whose
     kernels build rows without it (no AVX2, or ATEN_CPU_CAPABILITY=default)."""
     cw = geometry.corner_weight
-    if (cw.dtype != torch.float32 or cw.device.type != "cpu"
-            or torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512")):
+    if cw.dtype != torch.float32 or cw.device.type != "cpu" or "avx2_fma" not in _ext.cpu_features():
         return geometry
     return sorted_by_tap(geometry, options)
 
