@@ -10,6 +10,8 @@ LFCC := $(BIN)/lfcc
 STAMP := $(VENV)/.lfcc-setup-stamp
 SOURCES := pyproject.toml setup.py $(shell find csrc -name '*.cpp' -o -name '*.h' -o -name '*.cu' 2>/dev/null)
 ARGS ?=
+# pytest-xdist workers for `make test` (each test still runs alone in its worker)
+TEST_WORKERS ?= 2
 
 .PHONY: setup data train eval report demo test bench clean
 
@@ -40,7 +42,7 @@ demo: setup
 	$(LFCC) demo $(ARGS)
 
 test: setup
-	$(BIN)/python -m pytest -q $(ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) $(ARGS)
 
 # Open3D's ops are the speed reference when they install (open3d-cpu 0.20.0 matches
 # torch 2.13.0 CPU; it needs Debian's libusb-1.0-0); the bench runs without them too.

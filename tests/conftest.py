@@ -1,6 +1,8 @@
 """Shared test helpers: the lfcc command and a private output root per test."""
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -11,22 +13,89 @@ import pytest
 LFCC = str(Path(sys.executable).with_name("lfcc"))
 
 
-def run_lfcc(*args: str, root: Path | None = None, timeout: float = 600, env: dict | None = None):
+def run_lfcc(*args: str, root: Path | None = None, timeout: float = 600, env: dict | None = None,
+             in_process: bool = True) -> subprocess.CompletedProcess:
+    """`lfcc *args` with LFCC_ROOT=root: in this process (pipeline.cli.main, its output captured) unless a
+    real process is what the test needs (signals, locks between processes, another environment)."""
     full_env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | (env or {})
     if root is not None:
         full_env["LFCC_ROOT"] = str(root)
+    if in_process and env is None:
+        return _run_in_process(list(args), full_env)
     return subprocess.run([LFCC, *args], capture_output=True, text=True, timeout=timeout, env=full_env)
 
 
-def under_scalar_kernels(module: str, function: str, out: Path):
-    """tests/<module>.py's function() run in a subprocess with ATEN_CPU_CAPABILITY=default (the ops' scalar
-    kernels), its result saved with torch.save and loaded back (weights_only)."""
+def _run_in_process(args: list[str], env: dict) -> subprocess.CompletedProcess:
+    """pipeline.cli.main(args) under env, with what a command changes in its process put back after it:
+    the environment, argv, working folder, torch's threads, the root logger, Hydra's and MLflow's state."""
+    import logging
+
+    import mlflow
+    import torch
+    from hydra.core.global_hydra import GlobalHydra
+
+    from pipeline import cli
+
+    saved_env, saved_argv, saved_cwd = dict(os.environ), sys.argv[:], os.getcwd()
+    saved_threads, root_logger = torch.get_num_threads(), logging.getLogger()
+    saved_handlers, saved_level = root_logger.handlers[:], root_logger.level
+    out, err = io.StringIO(), io.StringIO()
+    os.environ.clear()
+    os.environ.update(env)
+    try:
+        with _file_descriptor_output(1) as child_out, _file_descriptor_output(2) as child_err, \
+                contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = cli.main(args)
+            except SystemExit as done:
+                code = done.code if isinstance(done.code, int) else (0 if done.code is None else 1)
+    finally:
+        while mlflow.active_run() is not None:
+            mlflow.end_run()
+        GlobalHydra.instance().clear()
+        for handler in root_logger.handlers[:]:
+            if handler not in saved_handlers:
+                handler.close()
+        root_logger.handlers[:] = saved_handlers
+        root_logger.setLevel(saved_level)
+        torch.set_num_threads(saved_threads)
+        os.chdir(saved_cwd)
+        sys.argv[:] = saved_argv
+        os.environ.clear()
+        os.environ.update(saved_env)
+    return subprocess.CompletedProcess(["lfcc", *args], code, out.getvalue() + child_out.getvalue(),
+                                       err.getvalue() + child_err.getvalue())
+
+
+@contextlib.contextmanager
+def _file_descriptor_output(fd: int):
+    """What the processes a command starts (launchers, solver workers) write to fd, read back after."""
+    import tempfile
+
+    text = io.StringIO()
+    with tempfile.TemporaryFile(mode="w+") as captured:
+        saved = os.dup(fd)
+        os.dup2(captured.fileno(), fd)
+        try:
+            yield text
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
+            captured.seek(0)
+            text.write(captured.read())
+
+
+def under_scalar_kernels(test_file: str, function: str, out: Path):
+    """The function() of the test module at test_file run in a subprocess with ATEN_CPU_CAPABILITY=default
+    (the ops' scalar kernels), its result saved with torch.save and loaded back (weights_only)."""
     import torch
 
-    script = (f"import sys, torch; sys.path.insert(0, sys.argv[2]); import {module} as m; "
+    module = Path(test_file)
+    script = (f"import sys, torch; sys.path[:0] = sys.argv[2:]; import {module.stem} as m; "
               f"torch.save(m.{function}(), sys.argv[1])")
     env = dict(os.environ, ATEN_CPU_CAPABILITY="default")
-    subprocess.run([sys.executable, "-c", script, str(out), os.path.dirname(__file__)], env=env, check=True)
+    subprocess.run([sys.executable, "-c", script, str(out), str(module.parent), os.path.dirname(__file__)], env=env,
+                   check=True)
     return torch.load(out, weights_only=True)
 
 

@@ -1,1 +1,1 @@
-# The paper's network (reference-notes §1): pipeline.config ModelConfig's defaults, unchanged (tests/test_config.py).
+# The paper's network (reference-notes §1): pipeline.config ModelConfig's defaults, unchanged (tests/config/test_config.py).

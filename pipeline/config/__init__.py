@@ -1,6 +1,6 @@
 """Structured configs (dataclasses) of every stage, one module per config group, registered with Hydra's
 ConfigStore: every default lives here, once, with its reason; the YAML files in conf/ are presets that change
-some of them (each group's default option changes none: tests/test_config.py holds it to its schema).
+some of them (each group's default option changes none: tests/config/test_config.py holds it to its schema).
 
 Each stage's primary config in conf/ starts from `schema_<stage>` (stages.py), so an unknown key or a wrong
 type fails at composition, and `validate` (registry.py: OmegaConf.to_object, which runs each dataclass's

@@ -10,7 +10,7 @@ from pipeline.errors import ConfigError
 @dataclass
 class ModelConfig:
     """The network's shape: CConvNet takes it; its convolution keys (kernel_size ... normalize) are ConvOptions'
-    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/test_config.py holds them
+    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/config/test_config.py holds them
     equal: this module imports no torch)."""
 
     name: str = "cconv"  # cconv | pcnn

@@ -1,6 +1,6 @@
 """The names config values may take. The schema owns them, so it imports no stage: the modules that
 implement them (scenes.containers, scenes.shapes, groundtruth.splishsplash, groundtruth.effects, which map
-each name to geometry or a solver id) implement exactly these (tests/test_config.py)."""
+each name to geometry or a solver id) implement exactly these (tests/config/test_config.py)."""
 from __future__ import annotations
 
 CONTAINERS = ("box", "box_small", "slanted_x", "slanted_diagonal", "curved_valley", "bowl", "bumpy", "waves",

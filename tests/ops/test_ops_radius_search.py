@@ -155,7 +155,7 @@ def test_float32_vector_scan_gives_the_scalar_scans_pairs_order_and_bits(tmp_pat
     """float32 candidates run 8 per AVX2 vector (csrc/radius_search/radius_search_cpu.cpp): the same rows,
     in the same order, with the same squared distances as the scalar scan (ATEN_CPU_CAPABILITY=default)."""
     ours = searches_of_awkward_scenes()
-    scalar = under_scalar_kernels("test_ops_radius_search", "searches_of_awkward_scenes", tmp_path / "scalar.pt")
+    scalar = under_scalar_kernels(__file__, "searches_of_awkward_scenes", tmp_path / "scalar.pt")
     assert scalar.keys() == ours.keys()
     for key, result in ours.items():
         assert result[0].numel() > 1 and result[1].numel() > 0, key

@@ -259,7 +259,7 @@ def test_float32_geometry_matches_float64_and_the_scalar_kernels_bits(tmp_path):
     float64's values to float32 rounding."""
     inp, out, extents = hard_pairs_scene()
     ours = geometries_under_every_option(inp, out, extents)
-    scalar = under_scalar_kernels("test_ops_cconv", "geometries_of_the_hard_pairs", tmp_path / "scalar.pt")
+    scalar = under_scalar_kernels(__file__, "geometries_of_the_hard_pairs", tmp_path / "scalar.pt")
     assert scalar.keys() == ours.keys()
     for key, (cw, cidx) in ours.items():
         assert torch.equal(cw, scalar[key][0]) and torch.equal(cidx, scalar[key][1]), key

@@ -33,4 +33,4 @@ def test_the_features_are_the_cpus_flags():
 
 
 def test_aten_cpu_capability_default_turns_every_feature_off(tmp_path):
-    assert under_scalar_kernels("test_ops_cpu_features", "features", tmp_path / "features.pt") == []
+    assert under_scalar_kernels(__file__, "features", tmp_path / "features.pt") == []
