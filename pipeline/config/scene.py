@@ -77,6 +77,8 @@ class SceneConfig:
     particle_radius: float = 0.025
     density: float = 1000.0
     max_particles: int = 60000
+    # boundary samples of a scene's container and obstacles (1.9 area / (pi r^2)): a 1 km mesh asked for 173 GiB
+    max_boundary_particles: int = 1000000
     effects: EffectsConfig = field(default_factory=EffectsConfig)
 
     def __post_init__(self) -> None:
@@ -95,3 +97,4 @@ class SceneConfig:
         positive("scene.particle_radius", self.particle_radius)
         positive("scene.density", self.density)
         positive("scene.max_particles", self.max_particles)
+        positive("scene.max_boundary_particles", self.max_boundary_particles)

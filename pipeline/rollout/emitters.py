@@ -8,13 +8,9 @@ added at the next frame, moved on by the time it has been travelling.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from pipeline.scenes.spec import Emitter
-
-EPS = 1e-9  # frame times are k / fps: layers due exactly at a frame time are emitted on it
 
 
 def _basis(direction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -28,28 +24,16 @@ def _basis(direction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def layer_offsets(emitter: Emitter, radius: float) -> np.ndarray:
     """The lattice points of the nozzle's opening, relative to its centre [m, 3]."""
-    spacing = 2 * radius
     _, u, w = _basis(emitter.direction)
-    k = int(math.floor(emitter.size / spacing + EPS))
-    i, j = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
-    i, j = i.ravel(), j.ravel()
-    if emitter.shape == "disc":
-        keep = (i * i + j * j) * spacing ** 2 <= emitter.size ** 2 * (1 + EPS)
-        i, j = i[keep], j[keep]
-    return spacing * (i[:, None] * u + j[:, None] * w)
-
-
-def rate(emitter: Emitter, radius: float) -> float:
-    return emitter.rate if emitter.rate is not None else emitter.speed / (2 * radius)
+    rows, half_widths = emitter.opening_rows(radius)
+    i = np.repeat(rows, (2 * half_widths + 1).clip(min=0))
+    j = np.concatenate([np.zeros(0, np.int64), *[np.arange(-h, h + 1) for h in half_widths]])
+    return 2 * radius * (i[:, None] * u + j[:, None] * w)
 
 
 def layer_times(emitter: Emitter, radius: float, until: float) -> np.ndarray:
     """When each layer leaves the nozzle, up to time `until` (and before the emitter stops)."""
-    r = rate(emitter, radius)
-    end = until if emitter.stop is None else min(until, emitter.stop - EPS)
-    if end < emitter.start - EPS:
-        return np.zeros(0)
-    return emitter.start + np.arange(int(math.floor((end - emitter.start) * r + EPS)) + 1) / r
+    return emitter.start + np.arange(emitter.layers_until(radius, until)) / emitter.layer_rate(radius)
 
 
 class Nozzles:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.paths import atomic_file
+from pipeline.paths import atomic_file, atomic_write_text
 from pipeline.rollout.simulate import Frame
 
 def _name(k: int) -> str:
@@ -35,9 +35,35 @@ def write_ply(path: Path, f: Frame) -> None:
         PlyData([PlyElement.describe(rows, "vertex")]).write(str(tmp))
 
 
+# pyevtk refuses a piece of no points (an assert), so a frame with none (an emitter not yet started, every
+# particle removed) is this file: the same point fields, empty, which ParaView and meshio read as 0 points
+EMPTY_VTU = """<?xml version="1.0"?>
+<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian">
+<UnstructuredGrid>
+<Piece NumberOfPoints="0" NumberOfCells="0">
+<PointData>
+<DataArray type="Float32" Name="velocity" NumberOfComponents="3" format="ascii"> </DataArray>
+<DataArray type="Float32" Name="speed" NumberOfComponents="1" format="ascii"> </DataArray>
+<DataArray type="Int32" Name="id" NumberOfComponents="1" format="ascii"> </DataArray>
+</PointData>
+<Points><DataArray type="Float32" NumberOfComponents="3" format="ascii"> </DataArray></Points>
+<Cells>
+<DataArray type="Int32" Name="connectivity" format="ascii"> </DataArray>
+<DataArray type="Int32" Name="offsets" format="ascii"> </DataArray>
+<DataArray type="UInt8" Name="types" format="ascii"> </DataArray>
+</Cells>
+</Piece>
+</UnstructuredGrid>
+</VTKFile>
+"""
+
+
 def write_vtu(path: Path, f: Frame) -> None:
     from pyevtk.hl import pointsToVTK
 
+    if len(f.ids) == 0:
+        atomic_write_text(path, EMPTY_VTU)
+        return
     p = [np.ascontiguousarray(f.pos[:, k], dtype=np.float32) for k in range(3)]
     v = tuple(np.ascontiguousarray(f.vel[:, k], dtype=np.float32) for k in range(3))
     data = {"velocity": v, "speed": np.linalg.norm(f.vel, axis=1).astype(np.float32),

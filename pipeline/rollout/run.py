@@ -37,9 +37,13 @@ def scene_file(ref: str | None) -> Path:
     raise UserInputError(f"rollout.scene={ref}: neither a file nor a preset; presets: {', '.join(presets)}")
 
 
-def load_scene(ref: str | None) -> SceneSpec:
+def load_scene(ref: str | None, scene_cfg=None) -> SceneSpec:
+    """The validated spec; its particles (emitted ones included) and boundary samples bounded by scene_cfg's
+    max_particles and max_boundary_particles where given, else by validate's defaults."""
     spec = SceneSpec.load(scene_file(ref))
-    validate(spec)
+    limits = {} if scene_cfg is None else {"max_particles": scene_cfg.max_particles,
+                                           "max_boundary_particles": scene_cfg.max_boundary_particles}
+    validate(spec, **limits)
     return spec
 
 

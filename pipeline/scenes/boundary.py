@@ -20,10 +20,20 @@ def target_count(area: float, radius: float) -> int:
     return int(round(DENSITY_FACTOR * area / (math.pi * radius * radius)))
 
 
+def _face_cross(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = verts[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def surface_count(verts: np.ndarray, faces: np.ndarray, radius: float) -> int:
+    """How many points sample_surface keeps on this mesh, from its area alone (nothing is drawn)."""
+    return target_count(float(0.5 * np.linalg.norm(_face_cross(verts, faces), axis=1).sum()), radius)
+
+
 def sample_surface(verts: np.ndarray, faces: np.ndarray, radius: float, seed: int):
     rng = np.random.default_rng(seed)
     tri = verts[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cross = _face_cross(verts, faces)
     area = 0.5 * np.linalg.norm(cross, axis=1)
     target = target_count(float(area.sum()), radius)
     face = rng.choice(len(faces), size=4 * target, p=area / area.sum())

@@ -44,12 +44,17 @@ class Domain:
         """The container's mesh, then the obstacles' (for drawing)."""
         return [self.container_mesh(), *self.obstacles]
 
+    def boundary_count(self, radius: float) -> int:
+        """How many boundary particles boundary_particles returns, from the meshes' areas (validation bounds it)."""
+        return sum(boundary.surface_count(verts, faces, radius) for verts, faces in self.meshes())
+
     def boundary_particles(self, radius: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         sets = [boundary.sample_surface(*self.container_mesh(), radius, seed)]
         for k, (verts, faces) in enumerate(self.obstacles):
             points, normals = boundary.sample_surface(verts, faces, radius, seed + 1 + k)
             sets.append((points, -normals))  # the fluid is outside an obstacle
         return np.concatenate([p for p, _ in sets]), np.concatenate([n for _, n in sets])
+
 
 def obstacle_mesh(path: str, scale: float, rotation, position) -> tuple[np.ndarray, np.ndarray]:
     verts, faces = shapes.read_obj(path)

@@ -40,6 +40,9 @@ class Obstacle:
     position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
+EMIT_EPS = 1e-9  # frame times are k / fps: layers due exactly at a frame time are emitted on it
+
+
 @dataclass
 class Emitter:
     """A nozzle that adds layers of particles (a 2 r lattice across its opening) while the scene runs."""
@@ -52,6 +55,31 @@ class Emitter:
     rate: Optional[float] = None  # layers per second; None: speed / (2 r), a continuous jet
     start: float = 0.0  # s
     stop: Optional[float] = None  # s; None: the end of the scene
+
+    def layer_rate(self, radius: float) -> float:
+        return self.rate if self.rate is not None else self.speed / (2 * radius)
+
+    def layers_until(self, radius: float, until: float) -> int:
+        """How many layers have left the nozzle by time `until` (it emits from start until before stop)."""
+        end = until if self.stop is None else min(until, self.stop - EMIT_EPS)
+        if end < self.start - EMIT_EPS:
+            return 0
+        return math.floor((end - self.start) * self.layer_rate(radius) + EMIT_EPS) + 1
+
+    def opening_rows(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """The 2 r lattice across the opening, row by row: each row's index i and half-width (the row holds
+        j = -w..w; w = -1: empty). O(size / r), so the layer's size is known without building it."""
+        spacing = 2 * radius
+        k = math.floor(self.size / spacing + EMIT_EPS)
+        rows = np.arange(-k, k + 1)
+        if self.shape == "square":
+            return rows, np.full(len(rows), k)
+        room = (self.size / spacing) ** 2 * (1 + EMIT_EPS) - rows.astype(np.float64) ** 2
+        return rows, np.where(room >= 0, np.floor(np.sqrt(np.maximum(room, 0))), -1).astype(np.int64)
+
+    def layer_size(self, radius: float) -> int:
+        _, half_widths = self.opening_rows(radius)
+        return int((2 * half_widths + 1).clip(min=0).sum())
 
 
 EMITTER_SHAPES = ("disc", "square")
@@ -156,12 +184,68 @@ def viscosity_coefficient(spec: dict) -> float:
     return float((spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0))
 
 
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _finite_positive(value) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+    return _finite(value) and value > 0
 
 
-def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
-    """Everything the solver would silently ignore or crash on, checked in Python first."""
+def _finite_vector(value) -> bool:
+    return isinstance(value, (list, tuple)) and len(value) == 3 and all(map(_finite, value))
+
+
+def _is_rotation(value) -> bool:
+    """A 3x3 orthonormal matrix of finite numbers (a scale or shear hidden in it would defeat the size checks)."""
+    if not (isinstance(value, (list, tuple)) and len(value) == 3 and all(map(_finite_vector, value))):
+        return False
+    r = np.asarray(value, dtype=np.float64)
+    return bool(np.allclose(r @ r.T, np.eye(3), atol=1e-3))
+
+
+def _check_vector(where: str, key: str, value) -> None:
+    if not _finite_vector(value):
+        raise SpecError(f"{where}: {key} must be [x, y, z] of finite numbers, got {value!r}")
+
+
+def _check_rotation(where: str, key: str, value) -> None:
+    if not _is_rotation(value):
+        raise SpecError(f"{where}: {key} must be a 3x3 rotation matrix (orthonormal rows of finite numbers), "
+                        f"got {value!r}")
+
+
+def _check_placements(spec: SceneSpec, where: str) -> None:
+    """Offset, bodies' and obstacles' placements: finite, before any mesh is moved or lattice sampled."""
+    _check_vector(where, "offset", spec.offset)
+    for i, body in enumerate(spec.bodies):
+        for key in ("position", "velocity"):
+            _check_vector(where, f"body {i} {key}", getattr(body, key))
+        _check_rotation(where, f"body {i} rotation", body.rotation)
+    for i, obstacle in enumerate(spec.obstacles):
+        if not _finite_positive(obstacle.scale):
+            raise SpecError(f"{where}: obstacle {i} scale must be positive and finite, got {obstacle.scale!r}")
+        _check_rotation(where, f"obstacle {i} rotation", obstacle.rotation)
+        _check_vector(where, f"obstacle {i} position", obstacle.position)
+
+
+# the default bound on the boundary samples of a spec validated outside a stage's config (scene.max_boundary_particles)
+MAX_BOUNDARY_PARTICLES = config.SceneConfig.max_boundary_particles
+
+
+def _check_boundary_size(scene_domain, radius: float, limit: int, where: str) -> None:
+    """The container's and obstacles' surface samples, counted from their area before any is drawn."""
+    count = scene_domain.boundary_count(radius)
+    if count > limit:
+        raise SpecError(f"{where}: its container and obstacles would need about {count:.3g} boundary particles "
+                        f"(surface area / particle spacing^2), over the limit of {limit} "
+                        f"(scene.max_boundary_particles): use smaller meshes, or raise scene.max_boundary_particles")
+
+
+def validate(spec: SceneSpec, max_particles: int = 10 ** 7,
+             max_boundary_particles: int = MAX_BOUNDARY_PARTICLES) -> None:
+    """Everything the solver would silently ignore or crash on, checked in Python first; what the scene will
+    allocate (fluid particles, emitted ones included, and boundary samples) is bounded before anything is."""
     safe_name("scene spec scene_id", spec.scene_id, SpecError)
     where = f"scene {spec.scene_id}"
     if not _finite_positive(spec.particle_radius):
@@ -169,11 +253,13 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
     for key in ("density", "duration", "fps"):
         if not _finite_positive(getattr(spec, key)):
             raise SpecError(f"{where}: {key} must be positive and finite, got {getattr(spec, key)!r}")
+    _check_placements(spec, where)
     try:
         container = spec.domain()
     except (ValueError, OSError) as err:
         raise SpecError(f"{where}: {err}") from None
-    _validate_emitters(spec, container)
+    _check_boundary_size(container, spec.particle_radius, max_boundary_particles, where)
+    emitted = _validate_emitters(spec, container, max_particles)
     for name, params in spec.effects.items():
         if name not in config.EFFECT_METHODS:
             raise SpecError(f"{where}: unknown effect {name!r}; known effects: {', '.join(config.EFFECT_METHODS)}")
@@ -212,8 +298,11 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
             raise SpecError(f"{where}: body {i} does not fit: {outside} of its {len(p)} particles lie outside "
                             f"the container {spec.container!r} or inside an obstacle")
     pos = np.concatenate([np.zeros((0, 3)), *parts])
-    if len(pos) > max_particles:
-        raise SpecError(f"{where}: {len(pos)} particles exceed the limit of {max_particles} (scene.max_particles)")
+    if len(pos) + emitted > max_particles:
+        also, lower = (f" and {emitted} emitted", "the bodies' scale or the emitters' rate") if emitted else \
+            ("", "the bodies' scale")
+        raise SpecError(f"{where}: {len(pos)} particles in its bodies{also} exceed the limit of {max_particles} "
+                        f"(scene.max_particles): lower {lower}, or raise scene.max_particles")
     owner = np.concatenate([np.zeros(0, int), *[np.full(len(p), i) for i, p in enumerate(parts)]])
     cell = np.floor(pos / (1.9 * r)).astype(np.int64)
     _, first_owner = np.unique(np.c_[cell, owner], axis=0, return_index=True)
@@ -222,19 +311,42 @@ def validate(spec: SceneSpec, max_particles: int = 10 ** 7) -> None:
         raise SpecError(f"{where}: bodies overlap ({int((counts > 1).sum())} shared cells)")
 
 
-def _validate_emitters(spec: SceneSpec, fluid_domain) -> None:
+def _validate_emitters(spec: SceneSpec, fluid_domain, max_particles: int) -> int:
+    """Each emitter's settings, then how many particles the emitters add over the scene (returned): refused
+    over max_particles from the layer counts, before any layer is built."""
     where = f"scene {spec.scene_id}"
+    low, high = fluid_domain.bounds()
+    extent = float(np.linalg.norm(np.subtract(high, low)))
+    end = (spec.num_frames - 1) / spec.fps  # the last frame's time
+    emitted = 0
     for i, e in enumerate(spec.emitters):
         if e.shape not in EMITTER_SHAPES:
             raise SpecError(f"{where}: emitter {i} shape {e.shape!r} is not one of {', '.join(EMITTER_SHAPES)}")
-        if not (e.size >= spec.particle_radius and e.speed >= 0 and (e.rate is None or e.rate > 0)):
-            raise SpecError(f"{where}: emitter {i} needs size >= particle_radius, speed >= 0 and rate > 0 or null "
-                            f"(got size {e.size}, speed {e.speed}, rate {e.rate})")
+        numbers = {"size": e.size, "speed": e.speed, "start": e.start, "rate": e.rate, "stop": e.stop}
+        bad = [k for k, v in numbers.items() if not (_finite(v) or (v is None and k in ("rate", "stop")))]
+        if bad:
+            raise SpecError(f"{where}: emitter {i} {bad[0]} must be a finite number"
+                            f"{' or null' if bad[0] in ('rate', 'stop') else ''}, got {numbers[bad[0]]!r}")
+        if not (spec.particle_radius <= e.size <= extent and e.speed >= 0 and (e.rate is None or e.rate > 0)):
+            raise SpecError(f"{where}: emitter {i} needs particle_radius <= size <= the container's extent "
+                            f"({extent:.3g} m), speed >= 0 and rate > 0 or null (got size {e.size}, speed {e.speed}, "
+                            f"rate {e.rate})")
         if e.rate is None and e.speed == 0:
             raise SpecError(f"{where}: emitter {i} has speed 0 and no rate: give it a rate (layers per second)")
-        if len(e.direction) != 3 or np.linalg.norm(e.direction) == 0:
-            raise SpecError(f"{where}: emitter {i} direction must be a non-zero 3-vector, got {e.direction}")
+        if not _finite_vector(e.direction) or np.linalg.norm(e.direction) == 0:
+            raise SpecError(f"{where}: emitter {i} direction must be a non-zero 3-vector of finite numbers, "
+                            f"got {e.direction!r}")
+        _check_vector(where, f"emitter {i} position", e.position)
+        if not 0 <= e.start <= end:
+            raise SpecError(f"{where}: emitter {i} starts at {e.start} s, outside the scene's 0-{end:g} s "
+                            f"(duration): it would emit nothing; start it earlier or lengthen the scene")
         if e.stop is not None and e.stop <= e.start:
             raise SpecError(f"{where}: emitter {i} stops at {e.stop} s, before it starts at {e.start} s")
         if not fluid_domain.inside(np.asarray([e.position], dtype=np.float64) + np.asarray(spec.offset))[0]:
             raise SpecError(f"{where}: emitter {i} at {e.position} lies outside the container")
+        emitted += e.layers_until(spec.particle_radius, end) * e.layer_size(spec.particle_radius)
+        if emitted > max_particles:
+            raise SpecError(f"{where}: emitter {i} would bring the emitted particles to about {emitted:.3g} over "
+                            f"the scene's {spec.duration:g} s, over the limit of {max_particles} "
+                            f"(scene.max_particles): lower its rate, size or stop, or raise scene.max_particles")
+    return emitted
