@@ -202,3 +202,59 @@ def test_an_empty_frame_exports_to_vtk_beside_full_ones(tmp_path):
     assert [a.get("Name") for a in piece.find("PointData")] == ["velocity", "speed", "id"]
     listed = [d.get("file") for d in ET.parse(tmp_path / "rollout.pvd").getroot().find("Collection")]
     assert listed == [f"vtk/frame_0000{k}.vtu" for k in range(3)]
+
+
+# -- rollout options, suites and model files ----------------------------------------------------------------
+
+@pytest.mark.parametrize("value", ["[nan]", "[inf]", "[0.01,-inf]", "[-0.1]"])
+def test_rollout_viscosity_must_be_finite_and_non_negative(value):
+    with pytest.raises(ConfigError, match="rollout.viscosity=.* must be a finite number >= 0"):
+        config.validate(composed("rollout", f"rollout.viscosity={value}"))
+
+
+def test_a_suite_name_that_climbs_out_is_refused():
+    with pytest.raises(ConfigError, match="rollout.suite.name '../../../escaped' is not a safe name"):
+        config.validate(composed("rollout", "+suite=smoke", "rollout.suite.name=../../../escaped"))
+
+
+def test_every_suite_scene_and_the_device_are_checked_before_the_model_or_any_rollout(monkeypatch):
+    from pipeline.rollout import stage
+
+    monkeypatch.setattr(stage, "load_model", lambda *a: pytest.fail("the model was loaded"))
+    monkeypatch.setattr(stage.stability, "run_suite", lambda *a: pytest.fail("the suite ran"))
+    suite = ["+suite=smoke", "rollout.suite.scenes=[particle_pair,no_such_scene]", "rollout.suite.at_rest=[]",
+             "rollout.suite.twins=[]"]
+    with pytest.raises(UserInputError, match="rollout.scene=no_such_scene: neither a file nor a preset"):
+        stage.run(composed("rollout", *suite))
+    with pytest.raises(ConfigError, match="rollout.device='cuda:7'"):
+        stage.run(composed("rollout", *suite, "rollout.device=cuda:7"))
+
+
+def test_a_suite_scene_over_the_particle_limit_is_refused_before_the_first_rolls_out(monkeypatch):
+    from pipeline.rollout import stability
+
+    cfg = composed("rollout", "+suite=smoke", "rollout.suite.scenes=[particle_pair,emitter_obstacle]",
+                   "rollout.suite.at_rest=[]", "rollout.suite.twins=[]", "scene.max_particles=1000")
+    with pytest.raises(SpecError, match="emitter_obstacle: emitter 0 .* limit of 1000 .scene.max_particles"):
+        stability.suite_specs(cfg)
+
+
+@pytest.fixture(scope="module")
+def dlf_weights():
+    return to_dlf(CConvNet().state_dict())
+
+
+def test_reference_weights_with_a_nan_are_refused_as_checkpoints_are(tmp_path, dlf_weights):
+    bad = dict(dlf_weights)
+    bad["conv1.kernel"] = bad["conv1.kernel"].clone()
+    bad["conv1.kernel"].view(-1)[7] = math.nan
+    torch.save(bad, tmp_path / "nan.pt")
+    with pytest.raises(checkpoint.CheckpointError, match=r"nan.pt: non-finite weights in conv1.kernel \(the file "
+                                                         r"is damaged: fetch the reference's weights again\)"):
+        checkpoint.published_model(tmp_path / "nan.pt")
+
+
+def test_reference_weights_holding_a_string_are_refused(tmp_path, dlf_weights):
+    torch.save({**dlf_weights, "conv1.bias": "zeros"}, tmp_path / "text.pt")
+    with pytest.raises(WeightsError, match=r"text.pt: not a DLF weights file: conv1.bias \(str\) is not a tensor"):
+        checkpoint.published_model(tmp_path / "text.pt")

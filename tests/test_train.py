@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from conftest import LFCC, run_lfcc
 from pipeline import config
 from pipeline.model.cconv_net import CConvNet
-from pipeline.model.dlf_weights import WeightsError, from_dlf, load_dlf_file, to_dlf
+from pipeline.model.dlf_weights import WeightsError, dlf_state, from_dlf, to_dlf
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR
 from pipeline.store.dataset import WindowDataset
@@ -161,7 +161,7 @@ def test_bad_checkpoints_and_weights_are_rejected_clearly(tmp_path):
     wrong["conv1.kernel"] = torch.zeros(4, 4, 4, 96, 32)
     torch.save(wrong, tmp_path / "wrong.pt")
     with pytest.raises(WeightsError, match="conv1.kernel has shape"):
-        load_dlf_file(tmp_path / "wrong.pt", net)
+        dlf_state(tmp_path / "wrong.pt", net)
 
 
 def test_learning_rate_schedules():

@@ -6,6 +6,7 @@ from typing import Optional
 
 from pipeline.config.checks import choice, positive
 from pipeline.errors import ConfigError
+from pipeline.paths import safe_name
 
 EXPORT_FORMATS = ("npz", "ply", "vtk")
 
@@ -39,6 +40,7 @@ class SuiteConfig:
     twins: list[list[str]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        safe_name("rollout.suite.name", self.name, ConfigError)  # it names the suite's output folder
         if not self.scenes:
             raise ConfigError("rollout.suite.scenes is empty: name at least one scene")
         for s in self.simulators:
@@ -91,8 +93,11 @@ class RolloutConfig:
         for key in ("max_speed", "max_correction"):
             if getattr(self, key) is not None:
                 positive(f"rollout.{key}", getattr(self, key))
-        if self.viscosity is not None and (not self.viscosity or min(self.viscosity) < 0):
-            raise ConfigError(f"rollout.viscosity={self.viscosity} must list one value >= 0, or one per fluid body")
+        if self.viscosity is not None:
+            if not self.viscosity:
+                raise ConfigError("rollout.viscosity=[] must list one value >= 0, or one per fluid body")
+            for nu in self.viscosity:
+                positive("rollout.viscosity", nu, strict=False)
         box = self.domain_box
         if box is not None and not (len(box) == 2 and all(len(c) == 3 for c in box)
                                     and all(lo < hi for lo, hi in zip(*box))):

@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from pipeline import tracking
 from pipeline.config import ModelConfig
 from pipeline.errors import UserInputError
-from pipeline.model.dlf_weights import load_dlf_file
+from pipeline.model.dlf_weights import dlf_state
 from pipeline.model.factory import build_model
 from pipeline.model import registry
 from pipeline.model.registry import MODEL_FORMAT, MODEL_VERSION
@@ -88,8 +88,13 @@ PUBLISHED_LABEL, PUBLISHED_TITLE = "published-reference-weights", "published ref
 PUBLISHED_ITERATIONS = 50000  # the reference's recipe (reference-notes §4), on a GPU
 
 
-def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
-    """A checkpoint's weights into net; CheckpointError if they do not fit it or are not finite."""
+RETRAIN = "training diverged: retrain with a lower train.lr"
+REFETCH = "the file is damaged: fetch the reference's weights again"
+
+
+def load_weights(net: torch.nn.Module, weights: dict, path: Path, remedy: str = RETRAIN) -> None:
+    """A checkpoint's (or reference file's) weights into net; CheckpointError if they do not fit it or are not
+    finite, saying `remedy`."""
     try:
         net.load_state_dict(weights)
     except (RuntimeError, TypeError, AttributeError) as err:
@@ -98,7 +103,7 @@ def load_weights(net: torch.nn.Module, weights: dict, path: Path) -> None:
            if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
         raise CheckpointError(f"{path}: non-finite weights in {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} "
-                              f"(training diverged): retrain with a lower train.lr")
+                              f"({remedy})")
 
 
 @dataclass
@@ -142,7 +147,7 @@ def published_model(path: Path, runtime: dict | None = None) -> TrainedModel:
     """The paper's network with the reference implementation's published weights (a DLF state_dict)."""
     model_cfg = ModelConfig(**(runtime or {}))
     net = build_model(model_cfg)
-    load_dlf_file(path, net)
+    load_weights(net, dlf_state(path, net), path, REFETCH)
     net.eval()
     config = {"model": asdict(model_cfg), "weights": str(path), "train": {"iterations": PUBLISHED_ITERATIONS}}
     return TrainedModel(net, PUBLISHED_LABEL, None, PUBLISHED_ITERATIONS, config, PUBLISHED_TITLE)

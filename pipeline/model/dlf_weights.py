@@ -46,14 +46,19 @@ def to_dlf(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return dlf
 
 
-def load_dlf_file(path: Path, model: torch.nn.Module) -> None:
-    """Load a DLF weights file into `model` (shapes must match: names the first that does not)."""
+def dlf_state(path: Path, model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """A DLF weights file as our state_dict for `model`: tensors only, the network's keys and shapes (names the
+    first that differs). The caller loads it with checkpoint.load_weights, which checks finiteness."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 (any unreadable file gets one clear message)
         raise WeightsError(f"{path}: not a readable weights file ({type(err).__name__}: {err})") from None
     if not isinstance(state, dict):
         raise WeightsError(f"{path}: expected a state_dict, found {type(state).__name__}")
+    not_tensors = [f"{k} ({type(v).__name__})" for k, v in state.items() if not isinstance(v, torch.Tensor)]
+    if not_tensors:
+        raise WeightsError(f"{path}: not a DLF weights file: {', '.join(not_tensors[:3])} "
+                           f"{'is not a tensor' if len(not_tensors) == 1 else 'are not tensors'}")
     ours = from_dlf(state)
     expected = model.state_dict()
     missing, unexpected = set(expected) - set(ours), set(ours) - set(expected)
@@ -64,4 +69,4 @@ def load_dlf_file(path: Path, model: torch.nn.Module) -> None:
         if tuple(value.shape) != tuple(expected[key].shape):
             raise WeightsError(f"{path}: {key} has shape {tuple(value.shape)}, the network expects "
                                f"{tuple(expected[key].shape)}")
-    model.load_state_dict(ours)
+    return ours

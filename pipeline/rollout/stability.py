@@ -218,14 +218,21 @@ def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulat
     return c, _picture(spec, f"{who}: {name}", c, frame_of, out), frame_of if rows else None
 
 
-def run_suite(cfg, tm, source: str, device) -> Path:
+def suite_specs(cfg) -> dict[str, SceneSpec]:
+    """Every scene of the suite by its reference, loaded and validated before the first is rolled out."""
+    scfg = cfg.rollout.suite
+    return {ref: _capped(load_scene(ref, cfg.scene), scfg.max_frames) for ref in case_names(scfg.scenes)}
+
+
+def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path:
+    """The suite on `specs` (suite_specs)."""
     rcfg, scfg = cfg.rollout, cfg.rollout.suite
     thresholds = {k: {"value": float(t.value), "reason": t.reason} for k, t in scfg.thresholds.items()}
     label = scfg.name + ("-boundary_guard" if rcfg.boundary_guard else "")  # guard on and off kept side by side
     out = Paths.from_config(cfg.paths).rollouts / tm.label / label
     net = tm.net.to(device)
     cases, pictures, side_s = [], [], {s: 0.0 for s in scfg.simulators}
-    kept, specs, twins = {}, {}, []  # the frames of the twin scenes, by (scene reference, simulator)
+    kept, twins = {}, []  # the frames of the twin scenes, by (scene reference, simulator)
     twin_of = dict(map(tuple, scfg.twins))
     tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
             "lfcc.suite": scfg.name, "lfcc.device": str(device)}
@@ -233,7 +240,7 @@ def run_suite(cfg, tm, source: str, device) -> Path:
                             tags=tags) as tr:
         names = case_names(scfg.scenes)
         for ref, name in tqdm(names.items(), desc=label, unit="scene"):
-            spec = specs[ref] = _capped(load_scene(ref), scfg.max_frames)
+            spec = specs[ref]
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
                 c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)

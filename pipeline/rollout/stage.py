@@ -70,9 +70,11 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
 
 
 def run(cfg):
-    spec = None if cfg.rollout.suite is not None else load_scene(cfg.rollout.scene)  # the cheaper check first
+    # the cheaper checks first: the device and every scene before the model is loaded
+    device = torch_device(cfg.rollout.device, "rollout.device")
+    suite = stability.suite_specs(cfg) if cfg.rollout.suite is not None else None
+    spec = load_scene(cfg.rollout.scene, cfg.scene) if suite is None else None
     tm, source = load_model(cfg, cfg.rollout.checkpoint)
-    device = torch_device(cfg.rollout.device)
-    if spec is None:
-        return stability.run_suite(cfg, tm, source, device)
+    if suite is not None:
+        return stability.run_suite(cfg, tm, source, device, suite)
     return rollout_one(cfg, spec, tm, source, device)
