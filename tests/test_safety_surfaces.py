@@ -258,3 +258,37 @@ def test_reference_weights_holding_a_string_are_refused(tmp_path, dlf_weights):
     torch.save({**dlf_weights, "conv1.bias": "zeros"}, tmp_path / "text.pt")
     with pytest.raises(WeightsError, match=r"text.pt: not a DLF weights file: conv1.bias \(str\) is not a tensor"):
         checkpoint.published_model(tmp_path / "text.pt")
+
+
+# -- estimate -----------------------------------------------------------------------------------------------
+
+def tiny_store(path: Path, frames: int, scene_ids=("viscous-0",), split="test") -> Store:
+    rng = np.random.default_rng(0)
+    store = Store(path).create("tiny", 1)
+    for sid in scene_ids:
+        pos = rng.uniform(-0.5, 0.5, (frames, 4, 3)).astype(np.float32) + np.float32([0, 1, 0])
+        arrays = {"positions": pos, "velocities": np.zeros_like(pos), "density": np.full((frames, 4), 1000, np.float32),
+                  "boundary_points": np.zeros((3, 3), np.float32), "boundary_normals": np.ones((3, 3), np.float32)}
+        store.write_scene(sid, split, arrays, {"fps": 50, "gravity": [0, -9.81, 0], "spec": {"particle_radius": 0.025}},
+                          16)
+    return store
+
+
+@pytest.mark.parametrize("starts, past", [("[0,100000]", r"\[100000\]"), ("[0,10,20]", r"\[20\]")])
+def test_estimate_start_frames_past_the_scene_are_refused_before_work(tmp_path, starts, past):
+    from pipeline.estimate import stage
+
+    store = tiny_store(tmp_path / "s.zarr", 16)
+    cfg = composed("estimate", f"dataset.store={store.path}", f"estimate.start_frames={starts}", "estimate.window=3")
+    with pytest.raises(UserInputError, match=rf"estimate.start_frames=.*: scene viscous-0 has 16 frames, so no window "
+                                             rf"of 3 steps \(estimate.window\) fits from frame\(s\) {past}; choose "
+                                             rf"start frames below 13"):
+        stage.observed_scenes(cfg)
+
+
+def test_estimate_device_is_checked_first_naming_its_key(tmp_path, monkeypatch):
+    from pipeline.estimate import stage
+
+    monkeypatch.setattr(stage, "observed_scenes", lambda *a: pytest.fail("the store was read"))
+    with pytest.raises(ConfigError, match="estimate.device='cuda:7'"):
+        stage.run(composed("estimate", "estimate.device=cuda:7"))

@@ -33,20 +33,26 @@ class Bounds:
         return math.log(s / (1 - s))
 
 
+def check_start_frames(scene_id: str, num_frames: int, starts: list[int], window: int) -> None:
+    """Every window of `window` steps from `starts` fits in the scene; else UserInputError naming the key and the
+    scene's length (a start dropped silently would leave table3.md claiming frames it never used)."""
+    past = [f for f in starts if f + window >= num_frames]
+    if past:
+        raise UserInputError(f"estimate.start_frames={list(starts)}: scene {scene_id} has {num_frames} frames, so "
+                             f"no window of {window} steps (estimate.window) fits from frame(s) {past}; choose start "
+                             f"frames below {num_frames - window}")
+
+
 class WindowLoss:
     """loss(nu) of one scene: windows of `window` learned steps from the observed frames `starts`."""
 
     def __init__(self, net, scene: Scene, starts: list[int], window: int, position_gradients: bool, device):
-        usable = [f for f in starts if f + window < scene.num_frames]
-        if not usable:
-            raise UserInputError(f"estimate.start_frames={list(starts)}: scene {scene.scene_id} has {scene.num_frames} "
-                                 f"frames, so no window of {window} steps (estimate.window) fits; choose start "
-                                 f"frames below {scene.num_frames - window}")
+        check_start_frames(scene.scene_id, scene.num_frames, starts, window)
         self.net, self.scene, self.window = net, scene, window
-        self.starts, self.position_gradients = usable, position_gradients
+        self.starts, self.position_gradients = list(starts), position_gradients
         dtype = next(net.parameters()).dtype
         self.box, self.normals = scene.box.to(device, dtype), scene.box_normals.to(device, dtype)
-        frames = sorted({f + j for f in usable for j in range(window + 1)})
+        frames = sorted({f + j for f in starts for j in range(window + 1)})
         self.frames = {f: (torch.from_numpy(scene.positions[f]).to(device, dtype),
                            torch.from_numpy(scene.velocities[f]).to(device, dtype)) for f in frames}
 

@@ -21,7 +21,8 @@ from omegaconf import OmegaConf
 
 from pipeline import tables, tracking
 from pipeline.errors import UserInputError
-from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
+from pipeline.estimate.optimize import (Bounds, WindowLoss, check_start_frames, initial_values, loss_surface,
+                                        optimise)
 from pipeline.store.scene import load_scene
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text
@@ -51,6 +52,9 @@ def observed_scenes(cfg) -> tuple[Store, list[str]]:
     if not chosen:
         raise UserInputError(f"{store.path} has no scenes in split {ecfg.split!r}: build the viscosity set with "
                              f"`lfcc data dataset=viscosity_small` or choose estimate.split / estimate.scenes")
+    entries = store.manifest()["scenes"]
+    for sid in chosen:
+        check_start_frames(sid, entries[sid]["frames"], list(ecfg.start_frames), ecfg.window)
     return store, chosen
 
 
@@ -202,10 +206,10 @@ def header(tm, store: Store, cfg, results: list[dict], wall_s: float) -> str:
 
 def run(cfg) -> Path:
     ecfg = cfg.estimate
-    store, scene_ids = observed_scenes(cfg)  # the cheaper checks first
+    device = torch_device(ecfg.device, "estimate.device")  # the cheaper checks first
+    store, scene_ids = observed_scenes(cfg)
     tm, source = load_model(cfg, ecfg.checkpoint)
     check_model(tm)
-    device = torch_device(ecfg.device)
     net = tm.net.to(device)
     for p in net.parameters():  # nu is the only thing optimised
         p.requires_grad_(False)
