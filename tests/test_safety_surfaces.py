@@ -292,3 +292,89 @@ def test_estimate_device_is_checked_first_naming_its_key(tmp_path, monkeypatch):
     monkeypatch.setattr(stage, "observed_scenes", lambda *a: pytest.fail("the store was read"))
     with pytest.raises(ConfigError, match="estimate.device='cuda:7'"):
         stage.run(composed("estimate", "estimate.device=cuda:7"))
+
+
+# -- HDF5 import and export ---------------------------------------------------------------------------------
+
+def foreign_h5(folder: Path, trajectories: list[np.ndarray], **meta) -> Path:
+    """A LagrangeBench-style data set (train.h5, metadata.json) of fluid trajectories [T, N, 3] in a 3-particle
+    wall."""
+    folder.mkdir()
+    with h5py.File(folder / "train.h5", "w") as f:
+        for k, fluid in enumerate(trajectories):
+            walls = np.broadcast_to(np.float32([[0, 0, 0], [1, 0, 0], [0, 0, 1]]), (len(fluid), 3, 3))
+            grp = f.create_group(f"{k:05d}")
+            grp.create_dataset("position", data=np.concatenate([fluid, walls], axis=1))
+            grp.create_dataset("particle_type", data=np.r_[np.zeros(fluid.shape[1]), np.ones(3)].astype(np.int64))
+    (folder / "metadata.json").write_text(json.dumps({"dim": 3, "dt": 0.02, "dx": 0.05, "g_ext_magnitude": 9.81,
+                                                      **meta}))
+    return folder
+
+
+def good_trajectory(frames: int = 5, n: int = 4) -> np.ndarray:
+    return np.random.default_rng(frames).uniform(0.1, 0.9, (frames, n, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("dx", NAN, "dx=nan must be the particle spacing in metres, a finite number > 0"),
+    ("dx", "0.05", "dx='0.05' must be"),
+    ("dx", -0.05, "dx=-0.05 must be"),
+    ("g_ext_magnitude", NAN, "g_ext_magnitude=nan must be a finite number"),
+    ("lfcc_offset", "abc", r"lfcc_offset='abc' must be \[x, y, z\] of finite numbers"),
+    ("lfcc_offset", [0, NAN, 0], "lfcc_offset=.* must be"),
+])
+def test_import_metadata_is_checked_before_anything_is_written(tmp_path, key, value, words):
+    src = foreign_h5(tmp_path / "h5", [good_trajectory()], **{key: value})
+    with pytest.raises(interchange.InterchangeError, match=f"metadata.json: {words}"):
+        interchange.inspect(src)
+
+
+def with_nan(position: np.ndarray, value: float = math.nan) -> np.ndarray:
+    position = position.copy()
+    position[2, 1, 0] = value
+    return position
+
+
+BAD_TRAJECTORIES = {  # edits of a trajectory's whole position [T, N fluid + 3 wall, 3]
+    "one particle short": lambda pos: pos[:, 1:],
+    "NaN": with_nan,
+    "inf": lambda pos: with_nan(pos, math.inf),
+    "empty": lambda pos: pos[:0],
+    "[T, N] positions": lambda pos: pos[..., 0],
+}
+
+
+@pytest.mark.parametrize("case", BAD_TRAJECTORIES)
+def test_a_bad_trajectory_after_the_first_leaves_the_store_as_it_was(tmp_path, case):
+    from pipeline.store import stage
+
+    store = tiny_store(tmp_path / "s.zarr", 5, ["kept-0"], split="train")
+    before = store.manifest()
+    src = foreign_h5(tmp_path / "h5", [good_trajectory(), good_trajectory()])
+    with h5py.File(src / "train.h5", "a") as f:
+        position = f["00001/position"][...]
+        del f["00001/position"]
+        f["00001"].create_dataset("position", data=BAD_TRAJECTORIES[case](position))
+    cfg = composed("data", f"dataset.interchange={src}", f"dataset.store={store.path}")
+    with pytest.raises(UserInputError, match="train.h5, trajectory 00001"):
+        stage.import_(cfg)
+    assert store.manifest() == before and [p.name for p in (store.path / "scenes").iterdir() if p.is_dir()] == ["kept-0"]
+
+
+def test_export_to_a_regular_file_is_refused_naming_it(tmp_path):
+    store = tiny_store(tmp_path / "s.zarr", 5, split="train")
+    target = tmp_path / "dataset.interchange"
+    target.write_text("not a folder")
+    with pytest.raises(interchange.InterchangeError, match=f"{target} is a file, not a folder: set "
+                                                           f"dataset.interchange"):
+        interchange.export_h5(store, target)
+    assert target.read_text() == "not a folder"
+
+
+def test_export_of_a_corrupted_chunk_names_the_scene_and_array(tmp_path):
+    store = tiny_store(tmp_path / "s.zarr", 5, split="train")
+    shard = next(p for p in (store.scene_dir("viscous-0") / "positions" / "c").rglob("*") if p.is_file())
+    shard.write_bytes(b"\0" * len(shard.read_bytes()))
+    with pytest.raises(StoreError, match="scene viscous-0: array 'positions' cannot be read"):
+        interchange.export_h5(store, tmp_path / "out")
+    assert not (tmp_path / "out" / "train.h5").exists()

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,7 +130,7 @@ def _one(values: dict, what: str):
 
 def _summarise(store: Store, split: str, sid: str, radius: float, walls: str) -> Summary:
     g = store.open_scene(sid)
-    fluid, box = g["positions"][...], g["boundary_points"][...]
+    fluid, box = store.read_array(g, sid, "positions"), store.read_array(g, sid, "boundary_points")
     if len(fluid) < 3:
         raise InterchangeError(f"scene {sid} has {len(fluid)} frames; LagrangeBench needs at least 3")
     keep = reachable(fluid, box, radius) if walls == "reachable" else np.ones(len(box), bool)
@@ -142,6 +143,9 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
     """The store as a LagrangeBench data set in out_dir; `pad` pads every trajectory to num_particles_max
     (its trainer reuses the training split's neighbour list on the validation split), walls="reachable"
     keeps only the wall particles the fluid comes within a neighbour radius of."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InterchangeError(f"{out_dir} is a file, not a folder: set dataset.interchange to a folder to export "
+                               "into")
     scenes = [(split, sid) for split in SPLITS for sid in store.scenes(split)]
     if not scenes:
         raise InterchangeError(f"{store.path} has no complete scenes to export")
@@ -193,7 +197,11 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
 def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, pads: np.ndarray) -> np.ndarray:
     """One scene as a trajectory group; returns its displacement moments, of the positions as written."""
     g = store.open_scene(s.scene_id)
-    fluid, box = g["positions"][...], g["boundary_points"][...][s.walls]
+
+    def read(name: str) -> np.ndarray:
+        return store.read_array(g, s.scene_id, name)
+
+    fluid, box = read("positions"), read("boundary_points")[s.walls]
     frames, padding = len(fluid), len(pads)
     shifted = np.concatenate([fluid + offset, np.broadcast_to(box + offset, (frames,) + box.shape),
                               np.broadcast_to(pads, (frames,) + pads.shape)], axis=1).astype(np.float32)
@@ -201,10 +209,10 @@ def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, pads: n
     grp.create_dataset("particle_type", data=np.r_[np.full(fluid.shape[1], FLUID), np.full(len(box), WALL),
                                                    np.full(padding, PAD)].astype(np.int64))
     grp.create_dataset("lfcc_position", data=fluid, compression="gzip")
-    grp.create_dataset("lfcc_velocity", data=g["velocities"][...], compression="gzip")
-    grp.create_dataset("lfcc_density", data=g["density"][...], compression="gzip")
+    grp.create_dataset("lfcc_velocity", data=read("velocities"), compression="gzip")
+    grp.create_dataset("lfcc_density", data=read("density"), compression="gzip")
     grp.create_dataset("lfcc_boundary_points", data=box)
-    grp.create_dataset("lfcc_boundary_normals", data=g["boundary_normals"][...][s.walls])
+    grp.create_dataset("lfcc_boundary_normals", data=read("boundary_normals")[s.walls])
     grp.attrs["lfcc_scene_id"] = s.scene_id
     grp.attrs["lfcc_attrs"] = json.dumps({k: v for k, v in g.attrs.items() if k != "checksums"})  # import redoes them
     return displacement_moments(shifted[:, :fluid.shape[1]])
@@ -256,6 +264,10 @@ def check_trajectory(arrays: dict[str, np.ndarray], where: str) -> None:
         raise UserInputError(f"{where}: no fluid particles (particle_type {FLUID}): nothing to import")
 
 
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def read_metadata(in_dir: Path) -> dict:
     """metadata.json of a LagrangeBench data set, refused where lfcc cannot represent it."""
     path = in_dir / "metadata.json"
@@ -275,6 +287,17 @@ def read_metadata(in_dir: Path) -> dict:
         raise InterchangeError(f"{path}: dt={dt!r} must be the solver's time step in seconds, a finite number > 0")
     if isinstance(write_every, bool) or not isinstance(write_every, int) or write_every < 1:
         raise InterchangeError(f"{path}: write_every={write_every!r} must be a whole number of steps >= 1")
+    if not _finite_number(meta["dx"]) or meta["dx"] <= 0:
+        raise InterchangeError(f"{path}: dx={meta['dx']!r} must be the particle spacing in metres, a finite "
+                               "number > 0 (lfcc's particle radius is dx / 2)")
+    if "g_ext_magnitude" in meta and not _finite_number(meta["g_ext_magnitude"]):
+        raise InterchangeError(f"{path}: g_ext_magnitude={meta['g_ext_magnitude']!r} must be a finite number "
+                               "(m/s^2 along -y)")
+    for key in ("lfcc_offset", "lfcc_gravity"):
+        value = meta.get(key, [0.0, 0.0, 0.0])
+        if not (isinstance(value, list) and len(value) == 3 and all(map(_finite_number, value))):
+            raise InterchangeError(f"{path}: {key}={value!r} must be [x, y, z] of finite numbers (as `lfcc data "
+                                   f"export` writes it), or absent")
     if meta["dim"] != 3:
         raise InterchangeError(f"{path}: a {meta['dim']}D data set; lfcc's network is 3D, import a 3D one")
     if any(meta.get("periodic_boundary_conditions", [])):
@@ -383,46 +406,66 @@ class Source:
 
 
 def inspect(in_dir: Path) -> Source:
-    """Check a data set before anything is written: a refused one leaves the store as it was."""
+    """Check a data set before anything is written, every trajectory read and checked as import will store it:
+    a refused one leaves the store as it was."""
     meta = read_metadata(in_dir)
     fps, gravity = frame_rate(meta), data_set_gravity(meta)
     files = [(split, in_dir / f"{split}.h5") for split in SPLITS if (in_dir / f"{split}.h5").exists()]
     if not files:
         raise InterchangeError(f"{in_dir} has none of {', '.join(s + '.h5' for s in SPLITS)}")
-    for _, path in files:
+    source = Source(in_dir, meta, fps, gravity, files, step_mismatch(fps, gravity))
+    for _ in trajectories(source):
+        pass
+    return source
+
+
+@dataclass
+class Trajectory:
+    """One trajectory of a data set as a store scene: checked, ready for Store.write_scene."""
+    scene_id: str
+    split: str
+    arrays: dict[str, np.ndarray]
+    attrs: dict
+    foreign: bool  # not written by lfcc: what LagrangeBench lacks is stored as zeros
+
+
+def trajectories(src: Source) -> Iterator[Trajectory]:
+    """Each trajectory of the data set in turn, read and checked (an error names the file and trajectory)."""
+    for split, path in src.files:
         with open_h5(path) as f:
-            for name in f:
-                if not isinstance(f[name], h5py.Group):
-                    raise InterchangeError(f"{path}, {name}: not a trajectory group (one group per trajectory)")
+            for name in sorted(f):
                 where = f"{path}, trajectory {name}"
-                _check_types(where, read_dataset(f[name], "particle_type", where))
-    return Source(in_dir, meta, fps, gravity, files, step_mismatch(fps, gravity))
+                grp = f[name]
+                if not isinstance(grp, h5py.Group):
+                    raise InterchangeError(f"{path}, {name}: not a trajectory group (one group per trajectory)")
+                _check_types(where, read_dataset(grp, "particle_type", where))
+                yield _trajectory(src, split, path, name, grp, where)
+
+
+def _trajectory(src: Source, split: str, path: Path, name: str, grp, where: str) -> Trajectory:
+    scene_id = safe_name(f"{where}: scene id (attribute lfcc_scene_id or the group name)",
+                         str(grp.attrs.get("lfcc_scene_id", f"{src.path.name}-{split}-{name}")), StoreError)
+    foreign = not ("lfcc_position" in grp and "lfcc_attrs" in grp.attrs)
+    if foreign:
+        arrays = _foreign_arrays(grp, src.meta, src.fps, where)
+        attrs = {"spec": imported_spec(scene_id, split, src.meta, src.fps, len(arrays["positions"])),
+                 "fps": src.fps, "gravity": list(src.gravity), "effects": None, "missing": FOREIGN_MISSING,
+                 "step_mismatch": src.mismatch, "source": {"path": str(path.resolve()), "group": name}}
+    else:  # written by lfcc: restore it exactly
+        arrays, attrs = _lfcc_arrays(grp, where), _lfcc_attrs(grp, where)
+    check_trajectory(arrays, where)
+    return Trajectory(scene_id, split, {k: arrays[k] for k in TRAJECTORIES + STATIC}, attrs, foreign)
 
 
 def import_h5(src: Source, store: Store, frames_per_chunk: int) -> int:
     """Every trajectory of an inspected data set into the store; returns the count."""
-    meta, fps, gravity, mismatch, in_dir = src.meta, src.fps, src.gravity, src.mismatch, src.path
-    if mismatch:
-        print(f"lfcc data import: warning: {in_dir}: {'; '.join(mismatch)}. train and eval step with the data "
+    if src.mismatch:
+        print(f"lfcc data import: warning: {src.path}: {'; '.join(src.mismatch)}. train and eval step with the data "
               "set's own values (recorded as `step_mismatch`); pretrained weights expect the paper's", file=sys.stderr)
     count, foreign = 0, 0
-    for split, path in src.files:
-        with open_h5(path) as f:
-            for name in sorted(f):
-                grp, where = f[name], f"{path}, trajectory {name}"
-                scene_id = safe_name(f"{where}: scene id (attribute lfcc_scene_id or the group name)",
-                                     str(grp.attrs.get("lfcc_scene_id", f"{in_dir.name}-{split}-{name}")), StoreError)
-                if "lfcc_position" in grp and "lfcc_attrs" in grp.attrs:  # written by lfcc: restore it exactly
-                    arrays, attrs = _lfcc_arrays(grp, where), _lfcc_attrs(grp, where)
-                else:
-                    arrays, foreign = _foreign_arrays(grp, meta, fps, where), foreign + 1
-                    attrs = {"spec": imported_spec(scene_id, split, meta, fps, len(arrays["positions"])),
-                             "fps": fps, "gravity": list(gravity), "effects": None, "missing": FOREIGN_MISSING,
-                             "step_mismatch": mismatch, "source": {"path": str(path.resolve()), "group": name}}
-                check_trajectory(arrays, where)
-                store.write_scene(scene_id, split, {k: arrays[k] for k in TRAJECTORIES + STATIC}, attrs,
-                                  frames_per_chunk)
-                count += 1
+    for t in trajectories(src):
+        store.write_scene(t.scene_id, t.split, t.arrays, t.attrs, frames_per_chunk)
+        count, foreign = count + 1, foreign + t.foreign
     if foreign:
         print(f"lfcc data import: {foreign} trajectories hold no {' or '.join(FOREIGN_MISSING)} (not in "
               "LagrangeBench's format): stored as zeros, listed in each scene's `missing` attribute", file=sys.stderr)
