@@ -1,14 +1,19 @@
 """`lfcc <stage> [hydra overrides]`: dispatch to one Hydra app per stage; no stage logic here."""
 from __future__ import annotations
 
+import errno
 import importlib
 import os
+import shutil
 import sys
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 
+EXIT_USER = 1  # LfccError's: the stage ran and something of the user's stopped it (a failed scene, a full disk)
 EXIT_CONFIG = 2
 EXIT_INTERNAL = 70  # EX_SOFTWARE: a bug in lfcc, not a user's mistake
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,15 @@ def _check_root(name: str, cfg) -> None:
         raise SystemExit(err.exit_code) from None
 
 
+def _disk_full(err: OSError, root) -> str:
+    """A full disk (or quota) is the user's to fix: where lfcc was writing and how much room is left there."""
+    where = Path(err.filename if err.filename else root).absolute()
+    existing = next(p for p in (where, *where.parents) if p.exists())
+    free = shutil.disk_usage(existing).free
+    return (f"no space left on the device writing {where} ({free / 2 ** 30:.2f} GiB free there): free some space, "
+            f"or set paths.root (LFCC_ROOT) to a larger disk, and rerun (finished work is kept)")
+
+
 def _run_task(name: str, stage: Stage, cfg):
     """The stage on a validated config; a user's error becomes one line and its exit code."""
     from pipeline import config
@@ -161,6 +175,9 @@ def _run_task(name: str, stage: Stage, cfg):
     except Exception as err:  # noqa: BLE001 (a bug, not a user's mistake: say so in one line)
         if os.environ.get("LFCC_DEBUG"):
             traceback.print_exc()
+        if isinstance(err, OSError) and err.errno in DISK_FULL:
+            print(f"lfcc {name}: {_disk_full(err, cfg.paths.root)}", file=sys.stderr)
+            raise SystemExit(EXIT_USER) from None
         print(f"lfcc {name}: internal error {type(err).__name__}: {err}\n(rerun with LFCC_DEBUG=1 for the "
               f"traceback, and please report it)", file=sys.stderr)
         raise SystemExit(EXIT_INTERNAL) from None

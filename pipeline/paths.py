@@ -1,8 +1,9 @@
 """The output root and its layout: the sub-folders (Paths) and the folders of the stages' outputs (scenes_dir,
-job_dir, model_dir, eval_dir, rollout_dir); safe names, the one atomic write and the one folder deletion."""
+job_dir, model_dir, eval_dir, rollout_dir); safe names, the one atomic write, reading back JSON and the one folder deletion."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -87,6 +88,15 @@ def atomic_write_text(path: Path, text: str, mode: int | None = None) -> None:
         tmp.write_text(text)
 
 
+def read_json(path: Path, rebuild: str):
+    """A JSON file lfcc wrote and reads back; UserInputError naming it and how to rebuild it (`rebuild`) if it is
+    missing, truncated or not JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise UserInputError(f"{path} cannot be read as JSON ({type(err).__name__}: {err}): {rebuild}") from None
+
+
 def scenes_dir(cfg) -> Path:
     """Where `lfcc scenes` writes a data set's specs and index.json: <scenes>/<dataset>."""
     return Paths.from_config(cfg.paths).scenes / cfg.dataset.name
@@ -132,3 +142,4 @@ def atomic_file(path: Path, mode: int | None = None) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+

@@ -378,3 +378,57 @@ def test_export_of_a_corrupted_chunk_names_the_scene_and_array(tmp_path):
     with pytest.raises(StoreError, match="scene viscous-0: array 'positions' cannot be read"):
         interchange.export_h5(store, tmp_path / "out")
     assert not (tmp_path / "out" / "train.h5").exists()
+
+
+# -- reports, bench, a full disk ----------------------------------------------------------------------------
+
+def test_a_misspelt_sweep_override_is_refused_before_the_first_simulation(tmp_path, monkeypatch):
+    from pipeline.report import sweep
+
+    store = tiny_store(tmp_path / "s.zarr", 5)
+    spec = SceneSpec.from_dict(preset("drop_box"))
+    monkeypatch.setattr(sweep, "sweep_scenes", lambda cfg, store: ([spec], {}))
+    monkeypatch.setattr(sweep, "simulate", lambda *a: pytest.fail("a simulation ran"))
+    cfg = composed("report", "+sweep=smoke", '+report.sweep.learned.bad=["train.iteratons=5"]',
+                   f"dataset.store={store.path}", f"paths.root={tmp_path / 'out'}")
+    with pytest.raises(ConfigError, match=r"report.sweep.learned.bad=\['train.iteratons=5'\]: `lfcc train` refuses "
+                                          r"it: .*iteratons"):
+        sweep.run_sweep(cfg, None)
+
+
+def test_a_truncated_points_file_is_named_with_how_to_rebuild_it(tmp_path):
+    from pipeline.report import sweep
+
+    (tmp_path / "smoke").mkdir()
+    (tmp_path / "smoke" / "points.json").write_text('{"sweep": "smoke", "points": [{"kind"')
+    with pytest.raises(UserInputError, match=r"smoke/points.json cannot be read as JSON .*: rerun `lfcc report "
+                                             r"\+sweep=...` with this sweep \(smoke\)"):
+        sweep.render(tmp_path / "smoke")
+
+
+def test_bench_sizes_are_bounded():
+    with pytest.raises(ConfigError, match=r"bench.sizes=\[2000000000\]: \[2000000000\] above the limit of 1000000 "
+                                          r"particles \(bench.max_particles\)"):
+        config.validate(composed("bench", "bench.sizes=[2000000000]"))
+    config.validate(composed("bench", "bench.sizes=[2000000000]", "bench.max_particles=2000000000"))
+
+
+def write_a_summary(cfg):
+    """A stage that writes one file (cli._run_task runs it as it runs a real one)."""
+    from pipeline.paths import atomic_write_text
+
+    atomic_write_text(Path(cfg.paths.root) / "summary.json", "{}")
+
+
+def test_a_full_disk_is_the_users_error_naming_the_path_and_free_space(tmp_path, monkeypatch, capsys):
+    def no_space(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", no_space)
+    cfg = composed("bench", f"paths.root={tmp_path}")
+    with pytest.raises(SystemExit) as exit_:
+        cli._run_task("bench", cli.Stage("bench", f"{__name__}:write_a_summary", ""), cfg)
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 1 and len(err.splitlines()) == 1
+    assert err.startswith(f"lfcc bench: no space left on the device writing {tmp_path}/.summary.")
+    assert " GiB free there): free some space, or set paths.root" in err and "internal" not in err

@@ -26,14 +26,23 @@ class BenchConfig:
     scale_sizes: list[int] = field(default_factory=lambda: [10000, 100000, 1000000])
     scale_repeats: int = 2
     chunk_queries: int = 65536
+    # the largest frame sizes and scale_sizes may ask for: 2e9 particles asked for 48 GB before failing
+    max_particles: int = 1000000
     output: str = "${paths.reports}/bench"
 
     def __post_init__(self) -> None:
         choice("bench.target", self.target, ("ops", "groundtruth", "train"))
         positive("bench.repeats", self.repeats)
         positive("bench.scale_repeats", self.scale_repeats)
+        positive("bench.max_particles", self.max_particles)
         if not self.sizes or min(self.sizes) < 1:
             raise ConfigError("bench.sizes must list positive particle counts")
+        for key in ("sizes", "scale_sizes"):
+            over = [n for n in getattr(self, key) if n > self.max_particles]
+            if over:
+                raise ConfigError(f"bench.{key}={list(getattr(self, key))}: {over} above the limit of "
+                                  f"{self.max_particles} particles (bench.max_particles): lower them, or raise "
+                                  f"bench.max_particles if this machine has the memory")
         if self.loader_batches and min(self.loader_batches) < 1:
             raise ConfigError(f"bench.loader_batches={list(self.loader_batches)} must list batch sizes >= 1 "
                               f"(or be [] to skip the data loader part)")

@@ -5,13 +5,12 @@ suites' tables (`lfcc rollout +suite=...`) and Table 3 of each `lfcc estimate` r
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from pipeline import tracking
 from pipeline.groundtruth import effect_costs
 from pipeline.errors import UserInputError
-from pipeline.paths import Paths, atomic_write_text
+from pipeline.paths import Paths, atomic_write_text, read_json
 from pipeline.report import paper_tables, sweep
 
 
@@ -63,7 +62,7 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`
     if bench.exists():
         sections += ["", "## Ground truth: cost per effect (lfcc bench)", "",
-                     effect_costs.markdown(json.loads(bench.read_text())["rows"])]
+                     effect_costs.markdown(read_json(bench, "rerun `lfcc bench bench.target=groundtruth`")["rows"])]
     return "\n".join(sections) + "\n", files, extra
 
 

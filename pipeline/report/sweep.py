@@ -33,11 +33,12 @@ from tqdm import tqdm
 
 from pipeline.groundtruth import effect_costs
 from pipeline.timing import machine
-from pipeline.config import ModelConfig, SolverConfig
+from pipeline import config
+from pipeline.config import ConfigError, ModelConfig, SolverConfig
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.jobs import simulate
 from pipeline.model.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
-from pipeline.paths import Paths, atomic_write_text, eval_dir, model_dir, safe_name
+from pipeline.paths import CONF_DIR, Paths, atomic_write_text, eval_dir, model_dir, read_json, safe_name
 from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.zarr_store import Store, StoreError, write_job
@@ -176,31 +177,72 @@ def training_overrides(overrides: list[str]) -> list[str]:
     return [o for o in overrides if not o.lstrip("+").startswith(runtime)]
 
 
+def _given_checkpoint(overrides: list[str]) -> str | None:
+    """The checkpoint a learned point names (eval.checkpoint=...), if it is not to be trained."""
+    return next((o.split("=", 1)[1] for o in overrides if o.startswith("eval.checkpoint=")), None)
+
+
+def _train_args(cfg, label: str, overrides: list[str], shared: list[str]) -> list[str]:
+    sw = cfg.report.sweep
+    return [*shared, *sw.train_overrides, *training_overrides(overrides), f"tracking.run_name={sw.name}-{label}"]
+
+
+def _eval_args(cfg, label: str, overrides: list[str], shared: list[str], checkpoint: str, ref_store: Path) -> list[str]:
+    sw = cfg.report.sweep
+    return [*shared, *[o for o in overrides if not o.startswith("eval.checkpoint=")],
+            f"tracking.run_name={sw.name}-{label}", f"eval.checkpoint={checkpoint}", f"dataset.store={ref_store}",
+            f"eval.split={cfg.report.split}", f"eval.max_scenes={sw.max_scenes}", f"eval.init_stride={sw.init_stride}",
+            f"eval.restart_horizons=[{','.join(map(str, sw.horizons))}]"]
+
+
+def _composed(config_name: str, overrides: list[str]):
+    """A stage's config as its command composes it, inside this Hydra app or, outside one, from conf/."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(config_name=config_name, overrides=overrides)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name=config_name, overrides=overrides)
+
+
+def check_learned_points(cfg, shared: list[str], ref_store: Path) -> None:
+    """Each learned point's `lfcc train` and `lfcc eval` configs composed and validated before the first
+    simulation, so a misspelt key stops the sweep at once (ConfigError naming the point)."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    for label, overrides in cfg.report.sweep.learned.items():
+        overrides = list(overrides)
+        checkpoint = _given_checkpoint(overrides)
+        runs = {} if checkpoint else {"train": _train_args(cfg, label, overrides, shared)}
+        runs["eval"] = _eval_args(cfg, label, overrides, shared, checkpoint or "last.pt", ref_store)
+        for stage, args in runs.items():
+            try:
+                config.validate(_composed(stage, args))
+            except (HydraException, OmegaConfBaseException, ValueError) as err:
+                raise ConfigError(f"report.sweep.learned.{label}={overrides}: `lfcc {stage}` refuses it: "
+                                  f"{' '.join(str(err).split())}") from None
+
+
 def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_store: Store, logs: Path) -> dict:
     """A model trained by `lfcc train` (or given by eval.checkpoint=...) and scored by `lfcc eval`."""
     sw = cfg.report.sweep
     name = f"{sw.name}-{label}"
     point = {"kind": "learned", "label": label}
-    given = [o.split("=", 1)[1] for o in overrides if o.startswith("eval.checkpoint=")]
-    if given:
-        checkpoint = given[0]
-    else:
-        code = _lfcc(["train", *shared, *sw.train_overrides, *training_overrides(overrides),
-                      f"tracking.run_name={name}"],
-                     logs / f"{label}-train.log")
+    checkpoint = _given_checkpoint(overrides)
+    if checkpoint is None:
+        code = _lfcc(["train", *_train_args(cfg, label, overrides, shared)], logs / f"{label}-train.log")
         if code != 0:
             return point | {"status": f"lfcc train exited {code} (log: {logs / f'{label}-train.log'})"}
         checkpoint = str(model_dir(cfg, name) / "last.pt")
-    code = _lfcc(["eval", *shared, *[o for o in overrides if not o.startswith("eval.checkpoint=")],
-                  f"tracking.run_name={name}", f"eval.checkpoint={checkpoint}", f"dataset.store={ref_store.path}",
-                  f"eval.split={cfg.report.split}", f"eval.max_scenes={sw.max_scenes}",
-                  f"eval.init_stride={sw.init_stride}", f"eval.restart_horizons=[{','.join(map(str, sw.horizons))}]"],
+    code = _lfcc(["eval", *_eval_args(cfg, label, overrides, shared, checkpoint, ref_store.path)],
                  logs / f"{label}-eval.log")
     if code != 0:
         return point | {"status": f"lfcc eval exited {code} (log: {logs / f'{label}-eval.log'})"}
     model_label = PUBLISHED_LABEL if checkpoint.startswith(DLF_PREFIX) else name
     out = eval_dir(cfg, ref_store.label, model_label, cfg.report.split)
-    result = json.loads((out / "metrics.json").read_text())
+    result = read_json(out / "metrics.json", f"rerun the sweep: it evaluates {label} again")
     s, meta = result["summary"], result["meta"]
     rows = _nstep_rows(out / "nstep.csv", error_keys(list(sw.horizons)))
     timing = [p["timing"] for p in result["per_scene"]]
@@ -212,12 +254,18 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
         "scenes": [p["scene"] for p in result["per_scene"]]}
 
 
+def reference_path(store: Store) -> Path:
+    """Where the sweep keeps its reference runs: a store beside the data set's, <dataset>-v<version>-reference."""
+    m = store.manifest()
+    return store.path.with_name(f"{m['dataset']}-v{m['dataset_version']}-reference.zarr")
+
+
 def reference_store(cfg, store: Store, specs: list[SceneSpec], solver: dict, jobs: Path,
                     starts: dict[str, list[int]]) -> tuple[Store, dict]:
     """The reference runs of the sweep's scenes (with their solver state at the starts) as a store of their
     own, and each scene's job folder."""
     m = store.manifest()
-    ref = Store(store.path.with_name(f"{m['dataset']}-v{m['dataset_version']}-reference.zarr"))
+    ref = Store(reference_path(store))
     refs = {}
     with ref.writing():
         ref.create(f"{m['dataset']}-reference", m["dataset_version"])
@@ -262,14 +310,16 @@ def run_sweep(cfg, tr) -> Path:
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
     jobs = paths.groundtruth / safe_name(f"{store.manifest_path}: dataset", f"{store.manifest()['dataset']}-{sw.name}",
                                          StoreError)
-    ref_store, refs = reference_store(cfg, store, specs, reference, jobs, starts)
-    points = floor_points(reference, specs, jobs, refs, starts, sw)
-    for label, changes in tqdm(sw.solver.items(), desc="DFSPH settings", unit="setting"):
-        solver = {**base, **OmegaConf.to_container(changes, resolve=True)}
-        SolverConfig(**solver)  # the merged setting is checked as any solver config is
-        points.append(dfsph_point(label, solver, specs, jobs, refs, starts, sw))
+    settings = {label: {**base, **OmegaConf.to_container(changes, resolve=True)} for label, changes in sw.solver.items()}
+    for solver in settings.values():
+        SolverConfig(**solver)  # the merged setting is checked as any solver config is, before any simulation
     # the sweep's own train/eval runs go to an MLflow experiment of their own, apart from Table 1/2's
     shared = [*shared_overrides(), f"tracking.experiment={cfg.tracking.experiment}-{sw.name}"]
+    check_learned_points(cfg, shared, reference_path(store))
+    ref_store, refs = reference_store(cfg, store, specs, reference, jobs, starts)
+    points = floor_points(reference, specs, jobs, refs, starts, sw)
+    for label, solver in tqdm(settings.items(), desc="DFSPH settings", unit="setting"):
+        points.append(dfsph_point(label, solver, specs, jobs, refs, starts, sw))
     for label, overrides in tqdm(sw.learned.items(), desc="learned models", unit="model"):
         points.append(learned_point(cfg, label, list(overrides), shared, ref_store, out / "logs"))
     for p in points:
@@ -295,7 +345,8 @@ def run_sweep(cfg, tr) -> Path:
 
 def render(out: Path) -> dict[str, str]:
     """{file name: text} of a finished sweep, and its plots written beside points.json."""
-    result = json.loads((out / "points.json").read_text())
+    rebuild = f"rerun `lfcc report +sweep=...` with this sweep ({out.name}): it measures what is missing again"
+    result = read_json(out / "points.json", rebuild)
     points = result["points"]
     particles = ", ".join(map(str, result.get("particles", [])))
     accuracy_cost.plot(points, out / "accuracy_cost.png",
@@ -303,9 +354,9 @@ def render(out: Path) -> dict[str, str]:
                        f"({particles} fluid particles), restarts every {result['init_stride']}th frame")
     files = {"accuracy_cost.md": accuracy_cost.markdown(points, result["horizons"])}
     if (out / "effects.json").exists():
-        files["effects.md"] = effect_costs.markdown(json.loads((out / "effects.json").read_text())["rows"])
+        files["effects.md"] = effect_costs.markdown(read_json(out / "effects.json", rebuild)["rows"])
     if (out / "scaling.json").exists():
-        measured = json.loads((out / "scaling.json").read_text())
+        measured = read_json(out / "scaling.json", rebuild)
         scaling.plot(measured, out / "scaling.png")
         files["scaling.md"] = scaling.markdown(measured)
     return files

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -19,7 +18,7 @@ from omegaconf import OmegaConf
 from pipeline import tables
 from pipeline.errors import UserInputError
 from pipeline.model.checkpoint import load_checkpoint
-from pipeline.paths import atomic_file, atomic_write_text
+from pipeline.paths import atomic_file, atomic_write_text, read_json
 
 HEADERS = ["recipe", "batch", "lr", "schedule", "iterations", "samples", "core-hours", "load (min-max)",
            "valid n+1 (mm)", "test n+1 (mm)", "test n+2 (mm)", "test gravity n+1 / n+2 (mm)"]
@@ -38,7 +37,7 @@ def scores(root: Path, dataset: str, label: str) -> dict:
     path = root / "eval" / dataset / label / "test" / "metrics.json"
     if not path.is_file():
         raise UserInputError(f"{path}: not evaluated: run `lfcc eval` on the model first")
-    return json.loads(path.read_text())
+    return read_json(path, f"rerun `lfcc eval` on the model ({label}) to write it again")
 
 
 def recipe(root: Path, dataset: str, run: str) -> dict:
