@@ -159,7 +159,7 @@ def test_a_model_without_viscosity_input_is_refused(tiny_data, tmp_path):
     weights = tmp_path / "dlf.pt"
     torch.save(to_dlf(CConvNet().state_dict()), weights)
     r = run_lfcc("estimate", f"dataset.store={store.path}", f"estimate.checkpoint=dlf:{weights}",
-                 root=tmp_path / "out")
+                 "estimate.start_frames=[0,3]", root=tmp_path / "out")  # windows that fit the 11-frame scenes
     assert r.returncode == 2 and "without viscosity as an input" in r.stderr, r.stderr
     assert not (tmp_path / "out" / "estimates").exists()
 
