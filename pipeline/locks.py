@@ -1,6 +1,7 @@
-"""Exclusive locks on what one lfcc process writes at a time: a store, a training run's folder.
+"""Exclusive locks on what one lfcc process writes at a time: a store, a training run's folder, an output folder.
 
-A lock is an flock on `<folder>/.lfcc.lock`, which records the holder's pid, command and start
+A lock is an flock on `<folder>/.lfcc.lock` (an output folder that is swapped in whole, a rollout's or an
+export's, has `.<name>.lock` beside it), which records the holder's pid, command and start
 time for the message a second process gets. The kernel drops an flock when its process dies,
 so a killed run never leaves a stale lock. Locks are re-entrant within a process (`lfcc data`
 holds the store while its shard step takes it again). A forked child (a DataLoader worker) closes
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Iterator
 
 from pipeline.errors import InUseError
+from pipeline.paths import fresh_folder
 
 LOCK_NAME = ".lfcc.lock"
 _held: dict[Path, int] = {}  # lock file -> how many times this process holds it
@@ -46,9 +48,11 @@ def _holder(path: Path) -> str:
 
 
 @contextlib.contextmanager
-def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME) -> Iterator[None]:
-    """Hold folder's lock (the file `name` in it) while the block runs; InUseError naming the holder if
-    another process has it. wait=True blocks until the holder is done instead (short critical sections).
+def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME,
+              guards: Path | None = None) -> Iterator[None]:
+    """Hold folder's lock (the file `name` in it) while the block runs; InUseError naming what it guards (the
+    folder, or `guards`) and the holder if another process has it. wait=True blocks until the holder is done
+    instead (short critical sections).
     """
     folder = Path(folder).absolute()
     folder.mkdir(parents=True, exist_ok=True)
@@ -65,8 +69,8 @@ def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME
         try:
             fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise InUseError(f"{what} {folder} is in use by {_holder(path)}; wait for it to finish, or stop it "
-                             f"if it hangs (a killed process releases the lock)") from None
+            raise InUseError(f"{what} {guards or folder} is in use by {_holder(path)}; wait for it to finish, or "
+                             f"stop it if it hangs (a killed process releases the lock)") from None
         me = {"pid": os.getpid(), "command": _command(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(me).encode(), 0)
@@ -79,6 +83,21 @@ def exclusive(folder: Path, what: str, wait: bool = False, name: str = LOCK_NAME
         if _fds.get(path) == fd:  # else a fork into this process has closed it already
             del _fds[path]
             os.close(fd)  # releases the flock
+
+
+def beside(folder: Path, what: str) -> contextlib.AbstractContextManager[None]:
+    """The lock of an output folder that is replaced whole, so cannot hold it: `.<name>.lock` beside it."""
+    folder = Path(folder).absolute()
+    return exclusive(folder.parent, what, name=f".{folder.name}.lock", guards=folder)
+
+
+@contextlib.contextmanager
+def output_folder(folder: Path, root: Path, what: str) -> Iterator[Path]:
+    """A run's output folder rebuilt whole: held (InUseError, exit 4, for a second run on it), written fresh and
+    swapped in when the block ends (paths.fresh_folder, its deletions kept inside `root`); yields the folder to
+    write into."""
+    with beside(folder, what), fresh_folder(folder, root) as new:
+        yield new
 
 
 def _command() -> str:

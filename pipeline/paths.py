@@ -1,8 +1,11 @@
 """The output root and its layout: the sub-folders (Paths) and the folders of the stages' outputs (scenes_dir,
-job_dir, model_dir, eval_dir, rollout_dir); safe names, the one atomic write, reading back JSON and the one folder deletion."""
+job_dir, model_dir, eval_dir, rollout_dir); safe names, the one atomic write and folder swap, reading back JSON
+and the one folder deletion."""
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import json
 import os
 import re
@@ -143,3 +146,46 @@ def atomic_file(path: Path, mode: int | None = None) -> Iterator[Path]:
     finally:
         tmp.unlink(missing_ok=True)
 
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux renameat2); False where the system or file system cannot."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    renameat2 = getattr(libc, "renameat2", None)
+    if renameat2 is None:
+        return False
+    at_cwd = -100
+    return renameat2(at_cwd, os.fsencode(a), at_cwd, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
+def swap_in(new: Path, final: Path, root: Path) -> None:
+    """Make the folder `new` the one at `final` (both inside `root`); a rewrite exchanges the two, so `final`
+    exists throughout and readers find the old version or the new one, never a mix or nothing."""
+    if not final.exists():
+        os.replace(new, final)
+    elif _exchange(new, final):
+        rmtree_inside(new, root)  # now the old version
+    else:  # no atomic exchange here: the old version is moved aside just before the new one lands
+        old = new.with_name(f"{new.name}.old")
+        os.replace(final, old)
+        os.replace(new, final)
+        rmtree_inside(old, root)
+
+
+@contextlib.contextmanager
+def fresh_folder(final: Path, root: Path) -> Iterator[Path]:
+    """An empty folder beside `final` (`.<name>.new`) for a run's whole output, swapped in for `final` when the
+    block ends: a killed, failed or shorter rerun never leaves its files beside the last run's (a killed run's
+    folder is hidden and cleared by the next)."""
+    final = Path(final)
+    new = final.with_name(f".{final.name}.new")
+    rmtree_inside(new, root)
+    new.mkdir(parents=True)
+    try:
+        yield new
+    except BaseException:
+        rmtree_inside(new, root)
+        raise
+    swap_in(new, final, root)

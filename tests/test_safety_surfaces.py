@@ -75,7 +75,7 @@ def test_the_base_scene_is_valid_and_its_emitted_count_is_what_the_nozzles_emit(
     e, r = spec.emitters[0], spec.particle_radius
     end = (spec.num_frames - 1) / spec.fps
     pos, _ = emitters.Nozzles(spec.emitters, r, spec.offset).due(end)
-    assert len(pos) == e.layers_until(r, end) * e.layer_size(r) == 1500  # 60 layers of 5 x 5 (one every 25 ms until before 1.5 s)
+    assert len(pos) == e.layers_until(r, end) * e.layer_size(r) == 1500  # 60 layers of 5 x 5: every 25 ms to 1.5 s
 
 
 @pytest.mark.parametrize("shape", ["disc", "square"])
@@ -164,7 +164,8 @@ def test_boundary_samples_of_a_huge_container_are_refused_before_sampling(tmp_pa
     spec = SceneSpec.from_dict({**BASE, "container": str(cube_obj(tmp_path / "km.obj", 500.0)), "obstacles": []})
     tracemalloc.start()
     try:
-        with pytest.raises(SpecError, match=r"about 5\.81e\+09 boundary particles \(surface area / particle spacing\^2\), over the limit of 1000000 "
+        with pytest.raises(SpecError, match=r"about 5\.81e\+09 boundary particles \(surface area / particle "
+                                            r"spacing\^2\), over the limit of 1000000 "
                                             r"\(scene.max_boundary_particles\).*raise scene.max_boundary_particles"):
             validate(spec)
         peak = tracemalloc.get_traced_memory()[1]
@@ -358,7 +359,8 @@ def test_a_bad_trajectory_after_the_first_leaves_the_store_as_it_was(tmp_path, c
     cfg = composed("data", f"dataset.interchange={src}", f"dataset.store={store.path}")
     with pytest.raises(UserInputError, match="train.h5, trajectory 00001"):
         stage.import_(cfg)
-    assert store.manifest() == before and [p.name for p in (store.path / "scenes").iterdir() if p.is_dir()] == ["kept-0"]
+    assert store.manifest() == before
+    assert [p.name for p in (store.path / "scenes").iterdir() if p.is_dir()] == ["kept-0"]
 
 
 def test_export_to_a_regular_file_is_refused_naming_it(tmp_path):
@@ -378,6 +380,22 @@ def test_export_of_a_corrupted_chunk_names_the_scene_and_array(tmp_path):
     with pytest.raises(StoreError, match="scene viscous-0: array 'positions' cannot be read"):
         interchange.export_h5(store, tmp_path / "out")
     assert not (tmp_path / "out" / "train.h5").exists()
+
+
+def test_an_export_never_leaves_the_last_exports_files_looking_like_its_own(tmp_path):
+    store = tiny_store(tmp_path / "s.zarr", 5, split="train")
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("valid.h5", "metadata.json", "notes.txt"):  # a last export with a valid split; the user's notes
+        (out / name).write_text("last export")
+    assert interchange.export_h5(store, out) == [out / "train.h5"]
+    assert sorted(p.name for p in out.iterdir()) == ["metadata.json", "notes.txt", "train.h5"]
+    assert json.loads((out / "metadata.json").read_text())["num_trajs_train"] == 1
+    shard = next(p for p in (store.scene_dir("viscous-0") / "density" / "c").rglob("*") if p.is_file())
+    shard.write_bytes(b"\0" * len(shard.read_bytes()))  # found only while the trajectory is written
+    with pytest.raises(StoreError, match="scene viscous-0: array 'density' cannot be read"):
+        interchange.export_h5(store, out)
+    assert not (out / "metadata.json").exists()  # visibly incomplete: LagrangeBench cannot load it
 
 
 # -- reports, bench, a full disk ----------------------------------------------------------------------------
@@ -432,3 +450,124 @@ def test_a_full_disk_is_the_users_error_naming_the_path_and_free_space(tmp_path,
     assert exit_.value.code == 1 and len(err.splitlines()) == 1
     assert err.startswith(f"lfcc bench: no space left on the device writing {tmp_path}/.summary.")
     assert " GiB free there): free some space, or set paths.root" in err and "internal" not in err
+
+
+# -- outputs that look complete and are not; one run per output folder --------------------------------------
+
+def test_a_failed_run_leaves_the_last_output_as_it_was_and_a_killed_ones_is_cleared(tmp_path):
+    from pipeline.paths import fresh_folder
+
+    final = tmp_path / "out" / "scene"
+    final.mkdir(parents=True)
+    (final / "summary.json").write_text("last run")
+    (final.with_name(".scene.new") / "ply").mkdir(parents=True)  # a killed run's frames
+    with pytest.raises(RuntimeError), fresh_folder(final, tmp_path / "out") as new:
+        assert list(new.iterdir()) == []  # the killed run's frames are gone
+        (new / "frame_00000.ply").write_text("partial")
+        raise RuntimeError("the run failed")
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["scene"]
+    assert [p.name for p in final.iterdir()] == ["summary.json"] and (final / "summary.json").read_text() == "last run"
+    with fresh_folder(final, tmp_path / "out") as new:
+        (new / "summary.json").write_text("this run")
+    assert [p.name for p in final.iterdir()] == ["summary.json"] and (final / "summary.json").read_text() == "this run"
+
+
+def rollout_args(weights: Path, frames: int) -> list[str]:
+    return ["rollout", f"rollout.checkpoint=dlf:{weights}", "rollout.scene=drop_box", f"rollout.frames={frames}",
+            "rollout.export=[ply]", "rollout.boundary_guard=true", "tracking=off"]
+
+
+@pytest.mark.slow
+def test_a_killed_or_shorter_rerun_never_leaves_old_frames_beside_a_new_summary_and_one_run_at_a_time(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    from conftest import LFCC, run_lfcc
+
+    weights = tmp_path / "zero.pt"  # the network adds nothing: gravity, the guard keeps the fluid in the box
+    torch.save(to_dlf({k: torch.zeros_like(v) for k, v in CConvNet().state_dict().items()}), weights)
+    root = tmp_path / "out"
+    out = root / "rollouts" / checkpoint.PUBLISHED_LABEL / "drop_box"
+
+    def steps_and_frames() -> tuple[int, int]:
+        return (json.loads((out / "summary.json").read_text())["meta"]["steps"],
+                len(list((out / "ply").glob("*.ply"))))
+
+    r = run_lfcc(*rollout_args(weights, 10), root=root)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert steps_and_frames() == (10, 11)
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | {"LFCC_ROOT": str(root)}
+    long_run = subprocess.Popen([LFCC, *rollout_args(weights, 5000)], env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    try:
+        started = time.monotonic()
+        while len(list(out.with_name(".drop_box.new").glob("ply/*.ply"))) < 5:
+            assert long_run.poll() is None and time.monotonic() - started < 300, "the long run did not get going"
+            time.sleep(0.5)
+        second = run_lfcc(*rollout_args(weights, 3), root=root)
+        assert second.returncode == 4 and f"in use by pid {long_run.pid}" in second.stderr, second.stderr[-3000:]
+        assert f"rollout folder {out} is in use" in second.stderr and len(second.stderr.strip().splitlines()) == 1
+    finally:
+        long_run.send_signal(signal.SIGTERM)
+        long_run.wait()
+    assert steps_and_frames() == (10, 11)  # the killed run's frames stayed out of the finished run's folder
+    r = run_lfcc(*rollout_args(weights, 3), root=root)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert steps_and_frames() == (3, 4)  # a shorter rerun: its own frames only
+    assert sorted(p.name for p in out.parent.iterdir()) == [".drop_box.lock", "drop_box"]
+
+
+HOLD = """import sys, time
+from pathlib import Path
+from pipeline import locks
+with locks.exclusive(Path(sys.argv[1]), "test", name=sys.argv[2]):
+    print("held", flush=True)
+    time.sleep(300)
+"""
+
+
+@pytest.fixture
+def holder():
+    """Another process holding a lock (folder, lock file name), as a running stage would."""
+    import subprocess
+    import sys
+
+    procs = []
+
+    def hold(folder: Path, name: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), name], stdout=subprocess.PIPE, text=True)
+        procs.append(proc)
+        assert proc.stdout.readline().strip() == "held"
+        return proc
+
+    yield hold
+    for proc in procs:
+        proc.kill()
+        proc.wait()
+
+
+def test_estimate_report_and_export_refuse_a_folder_another_run_writes(tmp_path, monkeypatch, holder):
+    from types import SimpleNamespace
+
+    from pipeline.errors import InUseError
+    from pipeline.estimate import stage as estimate_stage
+    from pipeline.report import stage as report_stage
+    from pipeline.store import stage as store_stage
+
+    root = tmp_path / "out"
+    proc = holder(root / "interchange", ".tiny.lock")
+    cfg = composed("data", f"paths.root={root}", f"dataset.interchange={root / 'interchange' / 'tiny'}", "tracking=off")
+    with pytest.raises(InUseError, match=f"export folder .*interchange/tiny is in use by pid {proc.pid}"):
+        store_stage.export(cfg)
+    proc = holder(root / "reports", ".lfcc.lock")
+    with pytest.raises(InUseError, match=f"reports folder .*reports is in use by pid {proc.pid}"):
+        report_stage.run(composed("report", f"paths.root={root}", "tracking=off"))
+    proc = holder(root / "estimates" / "m", ".tiny-v1.lock")
+    model = SimpleNamespace(net=torch.nn.Linear(1, 1), label="m", iteration=0, run_id=None, title="m")
+    monkeypatch.setattr(estimate_stage, "observed_scenes", lambda cfg: (SimpleNamespace(label="tiny-v1"), ["s"]))
+    monkeypatch.setattr(estimate_stage, "load_model", lambda cfg, ref: (model, "m.pt"))
+    monkeypatch.setattr(estimate_stage, "check_model", lambda tm: None)
+    monkeypatch.setattr(estimate_stage, "estimate_scene", lambda *a: pytest.fail("an estimate ran"))
+    with pytest.raises(InUseError, match=f"estimate folder .*estimates/m/tiny-v1 is in use by pid {proc.pid}"):
+        estimate_stage.run(composed("estimate", f"paths.root={root}", "tracking=off"))

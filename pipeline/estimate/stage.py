@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from pipeline import tables, tracking
+from pipeline import locks, tables, tracking
 from pipeline.errors import UserInputError
 from pipeline.estimate.optimize import (Bounds, WindowLoss, check_start_frames, initial_values, loss_surface,
                                         optimise)
@@ -217,8 +217,9 @@ def run(cfg) -> Path:
     modes, key = list(ecfg.gradients), settings(tm, store, ecfg)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": store.label, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
-    with tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
-                            tags=tags) as tr:
+    with (locks.beside(out, "estimate folder"),
+          tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
+                             tags=tags) as tr):
         start, results = time.perf_counter(), []
         print("lfcc estimate: " + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in modes), flush=True)
         for index, sid in enumerate(scene_ids):

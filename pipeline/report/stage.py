@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline import tracking
+from pipeline import locks, tracking
 from pipeline.groundtruth import effect_costs
 from pipeline.errors import UserInputError
 from pipeline.paths import Paths, atomic_write_text, read_json
@@ -68,7 +68,7 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
 
 def run(cfg) -> Path:
     paths = Paths.from_config(cfg.paths)
-    with tracking.stage_run(cfg, "report") as tr:
+    with locks.exclusive(paths.reports, "reports folder"), tracking.stage_run(cfg, "report") as tr:
         if cfg.report.sweep:
             try:
                 sweep.run_sweep(cfg, tr)

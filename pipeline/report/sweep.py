@@ -310,7 +310,8 @@ def run_sweep(cfg, tr) -> Path:
     reference = {**base, **OmegaConf.to_container(sw.reference, resolve=True)}
     jobs = paths.groundtruth / safe_name(f"{store.manifest_path}: dataset", f"{store.manifest()['dataset']}-{sw.name}",
                                          StoreError)
-    settings = {label: {**base, **OmegaConf.to_container(changes, resolve=True)} for label, changes in sw.solver.items()}
+    settings = {label: {**base, **OmegaConf.to_container(changes, resolve=True)}
+                for label, changes in sw.solver.items()}
     for solver in settings.values():
         SolverConfig(**solver)  # the merged setting is checked as any solver config is, before any simulation
     # the sweep's own train/eval runs go to an MLflow experiment of their own, apart from Table 1/2's

@@ -24,6 +24,7 @@ from pipeline import tables, tracking
 from pipeline.timing import machine
 from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.worker import unsupported
+from pipeline.locks import output_folder
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.groundtruth.jobs import simulate
 from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
@@ -236,14 +237,15 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
     twin_of = dict(map(tuple, scfg.twins))
     tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
             "lfcc.suite": scfg.name, "lfcc.device": str(device)}
-    with tracking.stage_run(cfg, "stability", run_name=f"{label}-{tm.label}", parent_run_id=tm.run_id,
-                            tags=tags) as tr:
+    with (tracking.stage_run(cfg, "stability", run_name=f"{label}-{tm.label}", parent_run_id=tm.run_id,
+                             tags=tags) as tr,
+          output_folder(out, Paths.from_config(cfg.paths).rollouts, "suite folder") as new):
         names = case_names(scfg.scenes)
         for ref, name in tqdm(names.items(), desc=label, unit="scene"):
             spec = specs[ref]
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
-                c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, out)
+                c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, new)
                 side_s[simulator] += time.perf_counter() - t0
                 if ref in {*twin_of, *twin_of.values()} and frame_of is not None:
                     kept[ref, simulator] = frame_of, c["frames"]
@@ -262,9 +264,9 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
                   "machine": machine(), "device": str(device), "max_frames": scfg.max_frames,
                   "guards": guard_settings(rcfg), "thresholds": thresholds, "side_wall_s": timing, "cases": cases,
                   "twins": twins}
-        atomic_write_text(out / "stability.md", text)
-        atomic_write_text(out / "stability.json", json.dumps(result, indent=1, allow_nan=True))
-        for f in [out / "stability.md", out / "stability.json", *pictures]:
+        atomic_write_text(new / "stability.md", text)
+        atomic_write_text(new / "stability.json", json.dumps(result, indent=1, allow_nan=True))
+        for f in [new / "stability.md", new / "stability.json", *pictures]:
             tr.log_artifact(f, scfg.name if f.suffix != ".png" else f"{scfg.name}/png")
         tr.log_metrics({f"{s}_wall_s": v for s, v in side_s.items()})
     print(text)

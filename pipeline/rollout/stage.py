@@ -17,7 +17,8 @@ from pipeline import tables, tracking
 from pipeline.timing import machine
 from pipeline.model.checkpoint import load_model
 from pipeline.model.factory import torch_device
-from pipeline.paths import atomic_write_text, rollout_dir
+from pipeline.locks import output_folder
+from pipeline.paths import Paths, atomic_write_text, rollout_dir
 from pipeline.rollout import stability
 from pipeline.rollout.measure import csv_rows
 from pipeline.rollout.run import guard_settings, load_scene, roll
@@ -49,18 +50,19 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
     steps = rcfg.frames or spec.num_frames - 1
     tags = {"lfcc.model": tm.label, "lfcc.scene": spec.scene_id, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
-    with tracking.stage_run(cfg, "rollout", run_name=f"rollout-{tm.label}-{spec.scene_id}",
-                            parent_run_id=tm.run_id, tags=tags) as tr:
-        result = roll(tm.net.to(device), spec, device, rcfg, steps, out, f"{tm.title} on {spec.scene_id}")
+    with (tracking.stage_run(cfg, "rollout", run_name=f"rollout-{tm.label}-{spec.scene_id}",
+                             parent_run_id=tm.run_id, tags=tags) as tr,
+          output_folder(out, Paths.from_config(cfg.paths).rollouts, "rollout folder") as new):
+        result = roll(tm.net.to(device), spec, device, rcfg, steps, new, f"{tm.title} on {spec.scene_id}")
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "scene": spec.scene_id, "steps": steps, "wall_s": result.wall_s,
                 "guards": guard_settings(rcfg), "viscosity": None if rcfg.viscosity is None else list(rcfg.viscosity)}
-        spec.save(out / "scene.json")
-        atomic_write_text(out / "frames.csv", tables.to_csv(csv_rows(result.rows)))
-        atomic_write_text(out / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))
+        spec.save(new / "scene.json")
+        atomic_write_text(new / "frames.csv", tables.to_csv(csv_rows(result.rows)))
+        atomic_write_text(new / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))
         for r in result.rows:
             tr.log_metrics({k: r[k] for k in CURVES}, step=r["frame"])
-        for f in [out / "summary.json", out / "frames.csv", out / "scene.json", *result.files]:
+        for f in [new / "summary.json", new / "frames.csv", new / "scene.json", *result.files]:
             tr.log_artifact(f, "rollout")
     print(summary_text(spec, tm.title, result.summary))
     print(f"\nwritten: {out}/ (frames.csv, summary.json{''.join(', ' + f.name for f in result.files)})")

@@ -178,10 +178,14 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
             **{f"num_trajs_{split}": sum(s.split == split for s in summaries) for split in SPLITS},
             "particle_types": {"pad": PAD, "fluid": FLUID, "solid_wall": WALL},
             "lfcc_offset": offset.tolist(), "lfcc_gravity": list(gravity), "lfcc_pad": pad, "lfcc_walls": walls}
+    # metadata.json goes first and comes back last, so an export killed or failed midway is visibly incomplete
+    # (LagrangeBench cannot load it) rather than new files beside the last export's statistics
+    (out_dir / "metadata.json").unlink(missing_ok=True)
     written, moments = [], []
     for split in SPLITS:
         mine = [s for s in summaries if s.split == split]
         if not mine:
+            (out_dir / f"{split}.h5").unlink(missing_ok=True)  # the last export's: this store has no such split
             continue
         path = out_dir / f"{split}.h5"
         with atomic_file(path, SHARED) as tmp, h5py.File(tmp, "w") as f:

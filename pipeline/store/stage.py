@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from pipeline import tracking
+from pipeline import locks, tracking
 from pipeline.errors import StageFailed, UserInputError
 from pipeline.groundtruth.jobs import read_result
 from pipeline.paths import job_dir
@@ -54,9 +54,10 @@ def run(cfg) -> Store:
 def export(cfg) -> list[Path]:
     from pipeline.store import interchange
 
-    with tracking.stage_run(cfg, "export") as tr:
-        files = interchange.export_h5(Store(cfg.dataset.store), Path(cfg.dataset.interchange),
-                                      pad=cfg.dataset.export_pad, walls=cfg.dataset.export_walls)
+    out_dir = Path(cfg.dataset.interchange)
+    with locks.beside(out_dir, "export folder"), tracking.stage_run(cfg, "export") as tr:
+        files = interchange.export_h5(Store(cfg.dataset.store), out_dir, pad=cfg.dataset.export_pad,
+                                      walls=cfg.dataset.export_walls)
         tr.log_metrics({"files": len(files)})
     print(f"lfcc data export: {', '.join(map(str, files)) or 'nothing to export'}")
     return files

@@ -20,11 +20,8 @@ the manifest and their checksums once. Only this package imports zarr.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -33,7 +30,7 @@ import zarr
 
 from pipeline import locks
 from pipeline.errors import UserInputError
-from pipeline.paths import atomic_write_text, rmtree_inside, safe_name
+from pipeline.paths import atomic_write_text, rmtree_inside, safe_name, swap_in
 from pipeline.versions import versions
 
 FORMAT, VERSION = "lfcc.store", 1
@@ -73,19 +70,6 @@ def expected_shapes(entry: dict) -> dict[str, tuple]:
     """The trajectory shapes a scene's manifest entry promises."""
     F, N = entry.get("frames"), entry.get("particles")
     return {"positions": (F, N, 3), "velocities": (F, N, 3), "density": (F, N)}
-
-
-_RENAME_EXCHANGE = 2  # linux/fs.h
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths in one step (Linux renameat2); False where the system or file system cannot."""
-    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    renameat2 = getattr(libc, "renameat2", None)
-    if renameat2 is None:
-        return False
-    at_cwd = -100
-    return renameat2(at_cwd, os.fsencode(a), at_cwd, os.fsencode(b), _RENAME_EXCHANGE) == 0
 
 
 class Store:
@@ -180,7 +164,7 @@ class Store:
             group.create_array(name, data=data)
             sums[name] = checksum(data)
         group.attrs.update({**attrs, "checksums": sums})
-        self._swap_in(tmp, final)
+        swap_in(tmp, final, self.path)
         try:
             self.staging.rmdir()
         except OSError:  # another scene is being staged
@@ -189,18 +173,6 @@ class Store:
                                    "particles": int(arrays["positions"].shape[1]),
                                    "boundary_particles": int(arrays["boundary_points"].shape[0]),
                                    **(manifest_extra or {})})
-
-    def _swap_in(self, new: Path, final: Path) -> None:
-        """Make `new` the scene at `final`; a rewrite exchanges the two, so `final` exists throughout."""
-        if not final.exists():
-            os.replace(new, final)
-        elif _exchange(new, final):
-            rmtree_inside(new, self.path)  # now the old version
-        else:  # no atomic exchange here: the old version is moved aside just before the new one lands
-            old = new.with_name(f"{new.name}.old")
-            os.replace(final, old)
-            os.replace(new, final)
-            rmtree_inside(old, self.path)
 
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
