@@ -165,7 +165,7 @@ def test_boundary_samples_of_a_huge_container_are_refused_before_sampling(tmp_pa
     tracemalloc.start()
     try:
         with pytest.raises(SpecError, match=r"about 5\.81e\+09 boundary particles \(surface area / particle "
-                                            r"spacing\^2\), over the limit of 1000000 "
+                                            r"spacing\^2\), over the limit of 10000000 "
                                             r"\(scene.max_boundary_particles\).*raise scene.max_boundary_particles"):
             validate(spec)
         peak = tracemalloc.get_traced_memory()[1]

@@ -229,8 +229,9 @@ def _check_placements(spec: SceneSpec, where: str) -> None:
         _check_vector(where, f"obstacle {i} position", obstacle.position)
 
 
-# the default bound on the boundary samples of a spec validated outside a stage's config (scene.max_boundary_particles)
-MAX_BOUNDARY_PARTICLES = config.SceneConfig.max_boundary_particles
+# the bounds of a spec validated outside a stage's config (the ground-truth worker, on specs `lfcc scenes` checked
+# with the user's scene.max_particles and scene.max_boundary_particles): 10x those keys' defaults or more
+MAX_PARTICLES = MAX_BOUNDARY_PARTICLES = 10 ** 7
 
 
 def _check_boundary_size(scene_domain, radius: float, limit: int, where: str) -> None:
@@ -242,7 +243,7 @@ def _check_boundary_size(scene_domain, radius: float, limit: int, where: str) ->
                         f"(scene.max_boundary_particles): use smaller meshes, or raise scene.max_boundary_particles")
 
 
-def validate(spec: SceneSpec, max_particles: int = 10 ** 7,
+def validate(spec: SceneSpec, max_particles: int = MAX_PARTICLES,
              max_boundary_particles: int = MAX_BOUNDARY_PARTICLES) -> None:
     """Everything the solver would silently ignore or crash on, checked in Python first; what the scene will
     allocate (fluid particles, emitted ones included, and boundary samples) is bounded before anything is."""

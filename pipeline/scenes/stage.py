@@ -14,7 +14,7 @@ def sample_all(cfg) -> list[SceneSpec]:
     specs = []
     for scene_id, split, seed, viscosity in sampling.dataset_plan(d):
         spec = sampling.sample_scene(cfg.scene, scene_id, split, seed, d.duration, d.fps, viscosity)
-        validate(spec, cfg.scene.max_particles)
+        validate(spec, cfg.scene.max_particles, cfg.scene.max_boundary_particles)
         specs.append(spec)
     return specs
 
