@@ -19,9 +19,10 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from pipeline import tables, tracking
+from pipeline import locks, tables, tracking
 from pipeline.errors import UserInputError
-from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
+from pipeline.estimate.optimize import (Bounds, WindowLoss, check_start_frames, initial_values, loss_surface,
+                                        optimise)
 from pipeline.store.scene import load_scene
 from pipeline.model.factory import torch_device
 from pipeline.paths import Paths, atomic_write_text
@@ -51,6 +52,9 @@ def observed_scenes(cfg) -> tuple[Store, list[str]]:
     if not chosen:
         raise UserInputError(f"{store.path} has no scenes in split {ecfg.split!r}: build the viscosity set with "
                              f"`lfcc data dataset=viscosity_small` or choose estimate.split / estimate.scenes")
+    entries = store.manifest()["scenes"]
+    for sid in chosen:
+        check_start_frames(sid, entries[sid]["frames"], list(ecfg.start_frames), ecfg.window)
     return store, chosen
 
 
@@ -202,10 +206,10 @@ def header(tm, store: Store, cfg, results: list[dict], wall_s: float) -> str:
 
 def run(cfg) -> Path:
     ecfg = cfg.estimate
-    store, scene_ids = observed_scenes(cfg)  # the cheaper checks first
+    device = torch_device(ecfg.device, "estimate.device")  # the cheaper checks first
+    store, scene_ids = observed_scenes(cfg)
     tm, source = load_model(cfg, ecfg.checkpoint)
     check_model(tm)
-    device = torch_device(ecfg.device)
     net = tm.net.to(device)
     for p in net.parameters():  # nu is the only thing optimised
         p.requires_grad_(False)
@@ -213,8 +217,9 @@ def run(cfg) -> Path:
     modes, key = list(ecfg.gradients), settings(tm, store, ecfg)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": store.label, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
-    with tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
-                            tags=tags) as tr:
+    with (locks.beside(out, "estimate folder"),
+          tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
+                             tags=tags) as tr):
         start, results = time.perf_counter(), []
         print("lfcc estimate: " + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in modes), flush=True)
         for index, sid in enumerate(scene_ids):
