@@ -114,10 +114,15 @@ SPEC_CASES = {
 def test_bad_scene_values_are_refused_naming_the_field_before_any_allocation(case):
     path, value, words = SPEC_CASES[case]
     spec = SceneSpec.from_dict(changed(BASE, path, value))
+    refused_before_allocating(lambda: validate(spec), f"scene emitter_obstacle: {words}")
+
+
+def refused_before_allocating(call, match: str) -> None:
+    """call() raises SpecError matching match, having allocated under 50 MiB on the way."""
     tracemalloc.start()
     try:
-        with pytest.raises(SpecError, match=f"scene emitter_obstacle: {words}"):
-            validate(spec)
+        with pytest.raises(SpecError, match=match):
+            call()
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
@@ -126,16 +131,10 @@ def test_bad_scene_values_are_refused_naming_the_field_before_any_allocation(cas
 
 def test_emitted_particles_count_against_max_particles_before_any_is_made():
     spec = SceneSpec.from_dict(changed(BASE, "emitters.0.rate", 1e9))
-    tracemalloc.start()
-    try:
-        with pytest.raises(SpecError, match=r"emitter 0 would bring the emitted particles to about 3.75e\+10 over the "
-                                            r"scene's 3 s, over the limit of 60000 \(scene.max_particles\): lower its "
-                                            r"rate, size or stop, or raise scene.max_particles"):
-            validate(spec, max_particles=60000)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak < 50 * 2 ** 20
+    refused_before_allocating(lambda: validate(spec, max_particles=60000),
+                              r"emitter 0 would bring the emitted particles to about 3.75e\+10 over the scene's 3 s, "
+                              r"over the limit of 60000 \(scene.max_particles\): lower its rate, size or stop, or "
+                              r"raise scene.max_particles")
     with pytest.raises(SpecError, match="over the limit of 1000 .scene.max_particles"):
         validate(SceneSpec.from_dict(BASE), max_particles=1000)  # 1500 emitted
 
@@ -162,16 +161,10 @@ def cube_obj(path: Path, half: float) -> Path:
 
 def test_boundary_samples_of_a_huge_container_are_refused_before_sampling(tmp_path):
     spec = SceneSpec.from_dict({**BASE, "container": str(cube_obj(tmp_path / "km.obj", 500.0)), "obstacles": []})
-    tracemalloc.start()
-    try:
-        with pytest.raises(SpecError, match=r"about 5\.81e\+09 boundary particles \(surface area / particle "
-                                            r"spacing\^2\), over the limit of 10000000 "
-                                            r"\(scene.max_boundary_particles\).*raise scene.max_boundary_particles"):
-            validate(spec)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak < 50 * 2 ** 20
+    refused_before_allocating(lambda: validate(spec),
+                              r"about 5\.81e\+09 boundary particles \(surface area / particle spacing\^2\), over "
+                              r"the limit of 10000000 \(scene.max_boundary_particles\).*raise "
+                              r"scene.max_boundary_particles")
 
 
 def test_the_boundary_estimate_is_what_sampling_returns():
