@@ -99,6 +99,19 @@ def under_scalar_kernels(test_file: str, function: str, out: Path):
     return torch.load(out, weights_only=True)
 
 
+def tiny_checkpoint(root: Path, name: str = "default") -> Path:
+    """The last checkpoint of training run `name` on the tiny store under root."""
+    return root / "checkpoints" / "tiny-v1" / name / "last.pt"
+
+
+class SilentBar:
+    """Stands in for the tqdm bar the ground-truth worker updates."""
+    total = n = 0
+
+    def refresh(self):
+        pass
+
+
 def read_array(store, scene_id: str, name: str):
     """A whole array of a store's scene, unchecked (the tests look at what was written)."""
     return store.open_scene(scene_id)[name][...]

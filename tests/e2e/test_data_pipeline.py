@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import LFCC, TINY, read_array, run_lfcc
+from conftest import LFCC, TINY, SilentBar, read_array, run_lfcc
 from pipeline.groundtruth import jobs
 from pipeline.scenes.spec import SceneSpec
 from pipeline.store.dataset import WindowDataset
@@ -19,14 +19,6 @@ from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 from pipeline.train.batches import Batches
 
-
-
-class SilentBar:
-    """Stands in for the tqdm bar run_worker updates."""
-    total = n = 0
-
-    def refresh(self):
-        pass
 
 
 def test_data_builds_a_verified_store_with_exact_frames(tiny_data):

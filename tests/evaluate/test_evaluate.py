@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_lfcc
+from conftest import run_lfcc, tiny_checkpoint
 from pipeline import metrics
 from pipeline.evaluate import protocol
 from pipeline.store.scene import Scene
@@ -17,7 +17,6 @@ from pipeline.model.integrate import correct, predict
 from pipeline.scenes.world import GRAVITY
 from pipeline.scenes import containers
 
-from test_train import checkpoint
 
 R = 0.025
 
@@ -184,7 +183,7 @@ def test_lfcc_eval_end_to_end_logs_with_the_models_run(evaluated):
     assert result["meta"]["threads"] >= 1 and result["meta"]["device"] == "cpu"
     frames = store.manifest()["scenes"][store.scenes("test")[0]]["frames"]
     assert len((folder / "rollout.csv").read_text().splitlines()) == frames  # header + frames 1 .. F-1
-    state = torch.load(checkpoint(out), weights_only=True)
+    state = torch.load(tiny_checkpoint(out), weights_only=True)
     mlflow.set_tracking_uri(f"sqlite:///{out / 'mlflow.db'}")
     client = MlflowClient()
     model_run = client.get_run(state["run_id"])
@@ -197,7 +196,7 @@ def test_lfcc_eval_end_to_end_logs_with_the_models_run(evaluated):
 @pytest.mark.slow
 def test_lfcc_eval_takes_a_model_from_its_mlflow_run(evaluated, tmp_path):
     out, store, _ = evaluated
-    run_id = torch.load(checkpoint(out), weights_only=True)["run_id"]
+    run_id = torch.load(tiny_checkpoint(out), weights_only=True)["run_id"]
     r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint=runs:/{run_id}", "eval.timing_repeats=1",
                  root=out)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -223,7 +222,7 @@ def test_lfcc_eval_takes_published_weights_as_dlf_and_scores_them_as_their_own_c
     from pipeline.model.dlf_weights import to_dlf
 
     out, store, _ = evaluated
-    state = torch.load(checkpoint(out), weights_only=True)
+    state = torch.load(tiny_checkpoint(out), weights_only=True)
     weights = tmp_path / "published.pt"
     torch.save(to_dlf(state["model"]), weights)
     r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint=dlf:{weights}", "eval.timing_repeats=1",

@@ -4,12 +4,12 @@ import math
 import numpy as np
 import pytest
 
+from conftest import SilentBar
 from pipeline.config import SolverConfig
 from pipeline.groundtruth import jobs
 from pipeline.report import scaling, sweep
 from pipeline.scenes.spec import Body, SceneSpec
 
-from test_data_pipeline import SilentBar
 
 
 def falling_cube(frames: int) -> SceneSpec:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_lfcc
+from conftest import run_lfcc, tiny_checkpoint
 from pipeline.errors import NonFiniteState
 from pipeline.config import ModelConfig
 from pipeline.model.cconv_net import CConvNet
@@ -331,10 +331,9 @@ def test_a_trained_models_rollout_is_a_run_nested_under_its_training_run(evaluat
     import mlflow
     from mlflow.tracking import MlflowClient
 
-    from test_train import checkpoint
-
+    
     out, store, _ = evaluated
-    run_id = torch.load(checkpoint(out), weights_only=True)["run_id"]
+    run_id = torch.load(tiny_checkpoint(out), weights_only=True)["run_id"]
     r = run_lfcc("rollout", f"rollout.checkpoint=runs:/{run_id}", "rollout.scene=particle_pair", "rollout.frames=3",
                  "rollout.export=[ply]", root=out)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -1,7 +1,6 @@
 """Viscosity set at test time (the paper's Fig. 6): `rollout.viscosity`, one value or one per fluid body."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 

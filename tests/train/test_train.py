@@ -10,7 +10,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from conftest import LFCC, run_lfcc
+from conftest import LFCC, run_lfcc, tiny_checkpoint
 from pipeline import config
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.dlf_weights import WeightsError, dlf_state, from_dlf, to_dlf
@@ -27,10 +27,6 @@ config.register()
 def train_args(store, *extra):
     return ["train", f"dataset.store={store.path}", "dataset.name=tiny", "train.batch_size=1",
             "train.shuffle_buffer=4", *extra]
-
-
-def checkpoint(root, name="default"):
-    return root / "checkpoints" / "tiny-v1" / name / "last.pt"
 
 
 def test_a_few_iterations_decrease_the_loss(tiny_data, tmp_path):
@@ -65,16 +61,16 @@ def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path, work
     proc = subprocess.Popen([LFCC, *args], env={**os.environ, "LFCC_ROOT": str(b)}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
-    while not checkpoint(b).exists() and proc.poll() is None and time.monotonic() < deadline:
+    while not tiny_checkpoint(b).exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    killed_at = load_checkpoint(checkpoint(b))["iteration"]
+    killed_at = load_checkpoint(tiny_checkpoint(b))["iteration"]
     second = run_lfcc(*args, root=b)
     assert second.returncode == 0, second.stderr[-2000:]
     assert killed_at == 12 or "resuming" in second.stdout
     assert f"% of it waiting for data (train.num_workers={workers})" in second.stdout or killed_at == 12
-    sa, sb = load_checkpoint(checkpoint(a)), load_checkpoint(checkpoint(b))
+    sa, sb = load_checkpoint(tiny_checkpoint(a)), load_checkpoint(tiny_checkpoint(b))
     assert sa["iteration"] == sb["iteration"] == 12
     for k in sa["model"]:
         assert torch.equal(sa["model"][k], sb["model"][k]), k
@@ -86,15 +82,15 @@ def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path
     diverge = ["train.iterations=5", "train.checkpoint_every=1", "train.lr=1e30", "tracking=off"]
     r = run_lfcc(*train_args(store, *diverge), root=tmp_path / "fresh")
     assert r.returncode == 1 and "non-finite" in r.stderr and "none written yet" in r.stderr
-    assert not checkpoint(tmp_path / "fresh").exists()
-    assert not checkpoint(tmp_path / "fresh").with_name("model.pt").exists()
+    assert not tiny_checkpoint(tmp_path / "fresh").exists()
+    assert not tiny_checkpoint(tmp_path / "fresh").with_name("model.pt").exists()
 
     ok = run_lfcc(*train_args(store, "train.iterations=2", "train.checkpoint_every=1", "tracking=off"), root=tmp_path)
     assert ok.returncode == 0, ok.stderr[-2000:]
-    good = load_checkpoint(checkpoint(tmp_path))
+    good = load_checkpoint(tiny_checkpoint(tmp_path))
     r = run_lfcc(*train_args(store, *diverge, "train.validate_every=1", "train.resume=changed"), root=tmp_path)
     assert r.returncode == 1 and "non-finite" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
-    kept = load_checkpoint(checkpoint(tmp_path))
+    kept = load_checkpoint(tiny_checkpoint(tmp_path))
     assert kept["iteration"] == 2 and all(torch.equal(kept["model"][k], v) for k, v in good["model"].items())
 
 
@@ -123,7 +119,7 @@ def test_two_process_torchrun(tiny_data, tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
                        env={**os.environ, "LFCC_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"})
     assert r.returncode == 0, r.stderr[-3000:]
-    assert load_checkpoint(checkpoint(tmp_path))["iteration"] == 2
+    assert load_checkpoint(tiny_checkpoint(tmp_path))["iteration"] == 2
 
 
 def test_dlf_layout_round_trips():

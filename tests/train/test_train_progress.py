@@ -4,7 +4,6 @@ import csv
 import json
 import shutil
 
-import pytest
 import torch
 
 from conftest import run_lfcc
@@ -51,13 +50,13 @@ def test_the_curve_is_written_tracked_and_joined_across_a_resume(tiny_data, tmp_
     assert all(float(r["valid_n1_mm"]) > 0 and float(r["valid_n2_mm"]) > float(r["valid_n1_mm"]) for r in curve)
     assert int(curve[-1]["samples"]) == 4
     wall = load_checkpoint(run_dir / "last.pt")["wall_seconds"]
-    assert float(curve[-1]["wall_s"]) == pytest.approx(wall, abs=1.0)
+    assert 0 < float(curve[-1]["wall_s"]) <= wall  # the row is written before the checkpoint is
 
     second = run_lfcc(*args(store.path, "train.iterations=6"), root=root)
     assert second.returncode == 0 and "resuming" in second.stdout, second.stderr[-2000:]
     joined = rows(run_dir / "curve.csv")
     assert [int(r["iteration"]) for r in joined] == [2, 4, 6] and joined[:2] == curve
-    assert float(joined[2]["wall_s"]) > float(curve[1]["wall_s"])  # the second piece's clock starts where it left
+    assert float(joined[2]["wall_s"]) > wall  # the second piece's clock starts at the checkpoint's
 
     from mlflow.tracking import MlflowClient
 
