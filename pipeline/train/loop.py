@@ -23,6 +23,7 @@ import torch.distributed as dist
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+from pipeline.config import ModelConfig
 from pipeline.dotted import flatten
 from pipeline.errors import ConfigError, StageFailed, UserInputError
 from pipeline.metrics import mean_distance_mm
@@ -36,10 +37,11 @@ from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_wei
 from pipeline.train.progress import Clock, Curve, cores_used, duration, expected_seconds, load1
 
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
-# (train.num_workers changes who reads the windows, not which; stage: a key only old checkpoints carry)
+# (train.num_workers changes who reads the windows, not which; stage: a key only old checkpoints carry;
+# the model's inference-only keys, ModelConfig.RUNTIME_KEYS)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
                   "train.num_workers", "train.resume", "train.validate_windows", "tracking", "paths", "stage",
-                  "model.precision", "model.chunk_queries")
+                  *(f"model.{key}" for key in ModelConfig.RUNTIME_KEYS))
 
 
 def lr_factor(iteration: int, total: int, schedule: str) -> float:
