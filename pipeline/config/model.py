@@ -5,24 +5,26 @@ from dataclasses import dataclass, field
 
 from pipeline.config.checks import choice, positive
 from pipeline.errors import ConfigError
+from pipeline.ops.options import ConvOptions
+
+_CONV = ConvOptions()  # the convolution keys' defaults and checks are ConvOptions' own
 
 
 @dataclass
 class ModelConfig:
-    """The network's shape: CConvNet takes it; its convolution keys (kernel_size ... normalize) are ConvOptions'
-    fields and ContinuousConv's arguments, by name, with ConvOptions' defaults (tests/config/test_config.py holds them
-    equal: this module imports no torch)."""
+    """The network's shape: CConvNet takes it. Its convolution keys (kernel_size ... normalize) are ConvOptions'
+    fields by name, their defaults ConvOptions' and their checks ConvOptions' (conv_options builds it)."""
 
     name: str = "cconv"  # cconv | pcnn
-    kernel_size: list[int] = field(default_factory=lambda: [4, 4, 4])
+    kernel_size: list[int] = field(default_factory=lambda: list(_CONV.kernel_size))
     channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])
     particle_radius: float = 0.025
     radius_scale: float = 1.5  # filter extent = radius_scale * 6 * particle_radius
-    interpolation: str = "linear"
-    mapping: str = "ball_to_cube_volume_preserving"
-    align_corners: bool = True
-    window: str = "poly6"
-    normalize: bool = False
+    interpolation: str = _CONV.interpolation
+    mapping: str = _CONV.mapping
+    align_corners: bool = _CONV.align_corners
+    window: str = _CONV.window
+    normalize: bool = _CONV.normalize
     use_viscosity: bool = False
     pcnn_hidden: int = 32
     # How inference runs, not what was learned (RUNTIME_KEYS: a checkpoint's stored values give way to the
@@ -34,23 +36,24 @@ class ModelConfig:
     chunk_queries: int = 0
 
     def __post_init__(self) -> None:
-        from pipeline.ops.options import INTERPOLATIONS, MAPPINGS, WINDOWS
-
         choice("model.name", self.name, ("cconv", "pcnn"))
         choice("model.precision", self.precision, ("fp32", "bf16"))
         if self.chunk_queries < 0:
             raise ConfigError(f"model.chunk_queries={self.chunk_queries} must be >= 0 (0: no chunking)")
-        choice("model.interpolation", self.interpolation, INTERPOLATIONS)
-        choice("model.mapping", self.mapping, MAPPINGS)
-        choice("model.window", self.window, WINDOWS)
-        if len(self.kernel_size) != 3 or min(self.kernel_size) < 1:
-            raise ConfigError(f"model.kernel_size={self.kernel_size} must be three ints >= 1")
+        self.conv_options()
         if len(self.channels) != 4 or min(self.channels) < 1 or self.channels[-1] != 3:
             raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
         positive("model.particle_radius", self.particle_radius)
         positive("model.radius_scale", self.radius_scale)
 
     RUNTIME_KEYS = ("precision", "chunk_queries")
+
+    def conv_options(self) -> ConvOptions:
+        """The convolution options these keys name; a bad one is a ConfigError naming its model.* key."""
+        try:
+            return ConvOptions(**{f: getattr(self, f) for f in _CONV.__dataclass_fields__})
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"model.{e}") from None
 
     @property
     def extent(self) -> float:

@@ -8,7 +8,7 @@ large to hold them, at the cost of redoing the search and geometry in every flui
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
 
 import torch
@@ -17,12 +17,6 @@ from torch import nn
 from pipeline.config import ModelConfig
 from pipeline.ops import (ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search,
                           with_tap_order)
-
-
-def conv_options(config: ModelConfig) -> dict:
-    """The convolution options of a model config, by name: ConvOptions' fields are ContinuousConv's
-    keyword arguments and ModelConfig's keys."""
-    return {f.name: getattr(config, f.name) for f in fields(ConvOptions)}
 
 
 class NeighborCounts(NamedTuple):
@@ -112,11 +106,11 @@ class CConvNet(nn.Module):
         super().__init__()
         config = config or ModelConfig()
         self.config, self.backend = config, backend
-        self.options = ConvOptions(**conv_options(config))
+        self.options = config.conv_options()
         c0, c1, c2, c3 = config.channels
         fluid_in = 5 if config.use_viscosity else 4
         conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=config.extent, backend=backend,
-                                                                 precision=config.precision, **conv_options(config)))
+                                                                 precision=config.precision, **asdict(self.options)))
         self.conv0_obstacle = conv(3, c0)
         self.conv0_fluid = conv(fluid_in, c0)
         self.dense0_fluid = xavier_linear(fluid_in, c0)

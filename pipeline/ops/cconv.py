@@ -18,7 +18,8 @@ import torch
 from torch import nn
 
 from pipeline.ops import _ext, torch_impl
-from pipeline.ops.options import ConvOptions, Geometry, Neighbors, TapOrder
+from pipeline.ops.geometry import Geometry, Neighbors, TapOrder
+from pipeline.ops.options import ConvOptions
 
 _warned_devices: set[str] = set()
 PRECISIONS = ("fp32", "bf16")

@@ -10,7 +10,8 @@ import math
 
 import torch
 
-from pipeline.ops.options import ConvOptions, Geometry, Neighbors, csr_rows
+from pipeline.ops.geometry import Geometry, Neighbors, csr_rows
+from pipeline.ops.options import ConvOptions
 
 _ELEMENTS_PER_CHUNK = 1 << 24
 

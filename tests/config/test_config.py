@@ -1,5 +1,9 @@
 """Every config in conf/ composes and validates; bad values are rejected before any work."""
 import inspect
+import re
+import subprocess
+import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -8,6 +12,7 @@ from omegaconf import OmegaConf
 
 from pipeline import config
 from pipeline.dotted import flatten
+from pipeline.errors import ConfigError
 from pipeline.cli import STAGES
 from pipeline.paths import CONF_DIR
 
@@ -110,16 +115,26 @@ def test_each_groups_default_is_its_schema(group):
     assert OmegaConf.to_container(cfg[group]) == OmegaConf.to_container(OmegaConf.structured(SCHEMA_OF[group]))
 
 
-def test_model_config_names_every_convolution_option_with_the_ops_defaults():
-    """ModelConfig is the network's shape: ConvOptions and ContinuousConv take its keys by name."""
-    from pipeline.model.cconv_net import conv_options
+def test_model_config_builds_the_convolution_options_with_their_defaults_and_checks():
+    """ModelConfig's convolution keys are ConvOptions' fields: its defaults, its checks under model.* names."""
     from pipeline.ops import ContinuousConv, ConvOptions
 
-    model = config.ModelConfig()
-    assert ConvOptions(**conv_options(model)) == ConvOptions()
+    assert config.ModelConfig().conv_options() == ConvOptions()
+    assert config.ModelConfig(kernel_size=[3, 4, 5], window="none").conv_options() == ConvOptions((3, 4, 5), window="none")
     signature = inspect.signature(ContinuousConv).parameters
-    assert all(signature[k].default == getattr(ConvOptions(), k) for k in conv_options(model) if k != "kernel_size")
+    options = asdict(ConvOptions())
+    assert all(signature[k].default == v for k, v in options.items() if k != "kernel_size")
     assert tuple(signature["kernel_size"].default) == ConvOptions().kernel_size
+    for bad, key in (({"interpolation": "cubic"}, "model.interpolation='cubic'"),
+                     ({"kernel_size": [4, 4]}, "model.kernel_size=[4, 4]"), ({"window": "gauss"}, "model.window")):
+        with pytest.raises(ConfigError, match=re.escape(key)):
+            config.ModelConfig(**bad)
+
+
+def test_config_imports_no_torch():
+    """Scene sampling, the solver's workers and `lfcc --help` load the config; torch costs them seconds."""
+    code = "import sys, pipeline.config; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
 def test_name_lists_are_the_implementations():

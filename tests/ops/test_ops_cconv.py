@@ -451,7 +451,7 @@ def test_bad_input_is_rejected_clearly(bad, message):
 
 
 def test_bad_options_and_neighbour_lists_are_rejected():
-    with pytest.raises(ValueError, match="interpolation must be one of"):
+    with pytest.raises(ValueError, match="interpolation=.cubic. is not allowed"):
         ConvOptions(interpolation="cubic")
     inp, out = ragged_scene(dtype=torch.float32)
     nb = radius_search(inp, out, 0.3)
