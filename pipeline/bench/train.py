@@ -69,7 +69,8 @@ def loader_row(cfg, batch_size: int, workers: int) -> dict:
     torch.manual_seed(0)
     net = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-6)
-    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=tcfg.shuffle_buffer, seed=tcfg.seed)
+    data = WindowDataset(cfg.dataset.store, "train", window=tcfg.horizon + 1, shuffle_buffer=tcfg.shuffle_buffer,
+                         seed=tcfg.seed)
     with Batches(data, batch_size, num_workers=workers, device=device) as batches:
         for k in range(b.warmup + b.loader_iterations):
             if k == b.warmup:  # timed from here: the workers have started and the first batches are in

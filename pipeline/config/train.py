@@ -18,6 +18,12 @@ class TrainConfig:
     neighbor_scale: float = 40.0
     naive_loss: bool = False
     position_gradients: bool = True
+    # learned steps per training sample, each from the last one's prediction, the loss the mean over all of
+    # them (the paper's 2); a sample then spans horizon + 1 frames
+    horizon: int = 2
+    # m: GNS input noise (pipeline/train/noise.py): each sample's x^n moved by delta and v^n by delta / dt,
+    # delta ~ N(0, input_noise^2) per particle and axis, its targets by delta; 0: the paper's clean inputs
+    input_noise: float = 0.0
     checkpoint_every: int = 1000
     validate_every: int = 1000
     validate_windows: int = 32  # validation windows, spread over the valid split (the time-to-accuracy curve)
@@ -35,6 +41,7 @@ class TrainConfig:
         choice("train.lr_schedule", self.lr_schedule, ("reference", "paper", "cosine"))
         choice("train.resume", self.resume, ("auto", "changed", "never"))
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
-                    "checkpoint_every", "validate_every", "validate_windows", "shuffle_buffer"):
+                    "checkpoint_every", "validate_every", "validate_windows", "shuffle_buffer", "horizon"):
             positive(f"train.{key}", getattr(self, key))
+        positive("train.input_noise", self.input_noise, strict=False)
         positive("train.num_workers", self.num_workers, strict=False)

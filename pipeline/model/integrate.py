@@ -50,13 +50,13 @@ def steps(step_fn, pos, vel, count: int):
             return
 
 
-def window_steps(net, window: dict, position_gradients: bool = True) -> list[tuple]:
-    """The two steps of a training or validation window (n -> n+1 -> n+2): [(x, v, counts), ...], one entry
-    only when step 1 went non-finite. The window carries pos0, vel0, box, box_normals, dt, gravity and, for a
-    network that takes it, viscosity."""
+def window_steps(net, window: dict, position_gradients: bool = True, count: int = 2) -> list[tuple]:
+    """The learned steps of a training or validation window, n -> n+1 -> ... -> n+count (the paper's two):
+    [(x, v, counts), ...], fewer entries when a step went non-finite. The window carries pos0, vel0, box,
+    box_normals, dt, gravity and, for a network that takes it, viscosity."""
     viscosity = window["viscosity"] if net.config.use_viscosity else None
 
     def one(pos, vel):
         return step(net, pos, vel, window["box"], window["box_normals"], viscosity, window["dt"], window["gravity"],
                     position_gradients)
-    return list(steps(one, window["pos0"], window["vel0"], 2))
+    return list(steps(one, window["pos0"], window["vel0"], count))

@@ -1,4 +1,4 @@
-"""The loss of eqs. 16-17 (reference-notes §4) over the two steps of a window."""
+"""The loss of eqs. 16-17 (reference-notes §4) over the steps of a window (the paper's two)."""
 from __future__ import annotations
 
 import torch
@@ -19,14 +19,16 @@ def position_loss(pred: torch.Tensor, target: torch.Tensor, neighbor_counts: tor
 
 
 def window_loss(net, window: dict, tcfg) -> torch.Tensor:
-    """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction; nan when step 1 diverged. tcfg gives
-    loss_gamma, neighbor_scale, naive_loss and position_gradients (TrainConfig)."""
+    """The mean of l(step k) over the window's tcfg.horizon steps, each from the last one's prediction (the
+    paper's 0.5 l(step 1) + 0.5 l(step 2)); nan when a step diverged. tcfg gives horizon, loss_gamma,
+    neighbor_scale, naive_loss and position_gradients (TrainConfig)."""
     kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
-    predicted = window_steps(net, window, tcfg.position_gradients)
-    if len(predicted) < 2:  # a diverged step 1: report it as a non-finite loss
+    predicted = window_steps(net, window, tcfg.position_gradients, tcfg.horizon)
+    if len(predicted) < tcfg.horizon:  # a diverged step: report it as a non-finite loss
         return predicted[0][0].new_tensor(float("nan"))
-    (p1, _, n1), (p2, _, n2) = predicted
-    return 0.5 * position_loss(p1, window["pos1"], n1, **kw) + 0.5 * position_loss(p2, window["pos2"], n2, **kw)
+    share = 1 / tcfg.horizon
+    return sum(share * position_loss(pos, window[f"pos{k}"], counts, **kw)
+               for k, (pos, _, counts) in enumerate(predicted, start=1))
 
 
 def batch_loss(net, batch: list[dict], tcfg) -> torch.Tensor:

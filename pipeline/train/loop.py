@@ -1,6 +1,7 @@
 """The training loop of `lfcc train` (reference-notes §4) on the zarr store.
 
-Loss of eqs. 16-17 over two steps (pipeline.model.loss), Adam with the step schedule,
+Loss of eqs. 16-17 over train.horizon steps (pipeline.model.loss; the paper's two), optionally on inputs with
+GNS training noise (pipeline.train.noise, train.input_noise), Adam with the step schedule,
 batches of scenes with different particle counts (a list), random rotation about y.
 Batches come through a DataLoader with train.num_workers workers (pipeline.train.batches): the
 same windows in the same order for any number; the share of wall time spent waiting for them is
@@ -33,6 +34,7 @@ from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
 from pipeline.store.dataset import WindowDataset
 from pipeline.train.batches import Batches, to_device
+from pipeline.train.noise import noise_generator, with_input_noise
 from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
 from pipeline.train.progress import Clock, Curve, cores_used, duration, expected_seconds, load1
 
@@ -195,8 +197,8 @@ def train(cfg, run) -> Path:
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, t.iterations, t.lr_schedule))
-    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=t.shuffle_buffer, seed=t.seed,
-                         shard=(rank, world))
+    data = WindowDataset(cfg.dataset.store, "train", window=t.horizon + 1, shuffle_buffer=t.shuffle_buffer,
+                         seed=t.seed, shard=(rank, world))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
     fingerprint = data.fingerprint()
@@ -234,7 +236,7 @@ def train(cfg, run) -> Path:
         bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
         t0, done = time.perf_counter(), 0
         for it in range(start, t.iterations):
-            batch = batches.next()
+            batch = with_input_noise(batches.next(), t.input_noise, noise_generator(t.seed, it, rank))
             opt.zero_grad(set_to_none=True)
             loss = batch_loss(model, batch, t)
             value = float(loss.detach())
