@@ -5,7 +5,7 @@ An iteration is the paper's: two steps from ground truth, the loss of eqs. 16-17
 backward and an Adam step, one scene per batch. Ours is timed with position gradients
 on (the default) and off (as the reference trains).
 
-The data loader part trains on dataset.store's train windows, as `lfcc train` does (its batches,
+The data loader part trains on dataset.store's train clips, as `lfcc train` does (its batches,
 rotations and loss), at each of bench.loader_batches with each of bench.loader_workers, and
 reports iterations per second and the share of wall time spent waiting for batches.
 """
@@ -26,12 +26,12 @@ from pipeline.model.factory import build_model, torch_device
 from pipeline.model.integrate import predict
 from pipeline.model.loss import batch_loss
 from pipeline.scenes.world import GRAVITY
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.train.batches import Batches
 
 
-def bench_window(n_fluid: int, dt: float) -> dict:
-    """The bench scene as a training window; stand-in ground truth (ballistic frames: values do not matter
+def bench_clip(n_fluid: int, dt: float) -> dict:
+    """The bench scene as a training clip; stand-in ground truth (ballistic frames: values do not matter
     for speed)."""
     pos, vel, box, normals = bench_scene(n_fluid)
     p1, _ = predict(pos, vel, dt, GRAVITY)
@@ -40,14 +40,14 @@ def bench_window(n_fluid: int, dt: float) -> dict:
             "gravity": GRAVITY}
 
 
-def iteration(net, window: dict, position_gradients: bool):
-    """One training iteration on one window (the paper's loss and its scale, an Adam step) as a callable."""
+def iteration(net, clip: dict, position_gradients: bool):
+    """One training iteration on one clip (the paper's loss and its scale, an Adam step) as a callable."""
     opt = torch.optim.Adam(net.parameters(), lr=1e-6)
     tcfg = replace(TrainConfig(), position_gradients=position_gradients)
 
     def run():
         opt.zero_grad()
-        batch_loss(net, [window], tcfg).backward()
+        batch_loss(net, [clip], tcfg).backward()
         opt.step()
     return run
 
@@ -69,7 +69,7 @@ def loader_row(cfg, batch_size: int, workers: int) -> dict:
     torch.manual_seed(0)
     net = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-6)
-    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=tcfg.shuffle_buffer, seed=tcfg.seed)
+    data = ClipDataset(cfg.dataset.store, "train", shuffle_buffer=tcfg.shuffle_buffer, seed=tcfg.seed)
     with Batches(data, batch_size, num_workers=workers, device=device) as batches:
         for k in range(b.warmup + b.loader_iterations):
             if k == b.warmup:  # timed from here: the workers have started and the first batches are in
@@ -111,15 +111,15 @@ def run(cfg) -> Path:
     with tracking.stage_run(cfg, "bench-train") as tr:
         for n in b.sizes:
             print(f"bench train: {n} fluid particles ...", flush=True)
-            window = bench_window(n, 1.0 / cfg.dataset.fps)
+            clip = bench_clip(n, 1.0 / cfg.dataset.fps)
             net = CConvNet()
-            row = {"fluid": n, "boundary": window["box"].shape[0], "threads": torch.get_num_threads()}
+            row = {"fluid": n, "boundary": clip["box"].shape[0], "threads": torch.get_num_threads()}
             t = lambda fn: median_ms(fn, b.repeats, b.warmup)  # noqa: E731
-            row["ours_ms"] = t(iteration(net, window, True))
-            row["ours_no_position_grads_ms"] = t(iteration(net, window, False))
+            row["ours_ms"] = t(iteration(net, clip, True))
+            row["ours_no_position_grads_ms"] = t(iteration(net, clip, False))
             o3d = open3d_network(net) if b.with_open3d else None
             if o3d:  # without position gradients, as the reference trains
-                row["open3d_ms"] = t(iteration(o3d, window, False))
+                row["open3d_ms"] = t(iteration(o3d, clip, False))
             row |= {k.replace("_ms", "_it_per_s"): 1000.0 / v for k, v in list(row.items()) if k.endswith("_ms")}
             rows.append(row)
             tr.log_metrics({k: v for k, v in row.items() if k.endswith("it_per_s")}, step=n)

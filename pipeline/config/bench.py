@@ -15,7 +15,7 @@ class BenchConfig:
     warmup: int = 1
     with_open3d: bool = True
     with_reference: bool = True
-    # target=train, the data loader: training iterations on dataset.store's train windows per batch size
+    # target=train, the data loader: training iterations on dataset.store's train clips per batch size
     # and worker count, timed after `warmup` iterations ([] skips this part)
     loader_batches: list[int] = field(default_factory=lambda: [1, 4, 16])
     loader_workers: list[int] = field(default_factory=lambda: [0, 2])

@@ -38,10 +38,10 @@ class DatasetConfig:
             raise ConfigError("dataset has no scenes: set num_train, num_valid or num_test > 0")
         positive("dataset.duration", self.duration)
         positive("dataset.fps", self.fps)
-        if round(self.duration * self.fps) < 2:  # training windows and eval's n+2 need frames n, n+1, n+2
+        if round(self.duration * self.fps) < 2:  # training clips and eval's n+2 need frames n, n+1, n+2
             raise ConfigError(f"dataset.duration={self.duration} at dataset.fps={self.fps} gives "
                               f"{round(self.duration * self.fps) + 1} frames a scene, fewer than the 3 a training "
-                              f"window needs: set dataset.duration >= {2 / self.fps:g}")
+                              f"clip needs: set dataset.duration >= {2 / self.fps:g}")
         positive("dataset.frames_per_chunk", self.frames_per_chunk)
         choice("dataset.export_walls", self.export_walls, ("all", "reachable"))
         positive("dataset.workers", self.workers)

@@ -22,8 +22,8 @@ class EstimateConfig:
     seed: int = 0
     bounds: list[float] = field(default_factory=lambda: [0.0, 0.5])  # nu = low + (high - low) sigmoid(theta)
     init_range: list[float] = field(default_factory=lambda: [0.01, 0.3])  # initial values, uniform
-    window: int = 3  # learned steps per window, each compared with ground truth (docs/estimate.md: why 3)
-    start_frames: list[int] = field(default_factory=lambda: [0, 10, 20])  # window starts: the motion early on
+    steps: int = 3  # learned steps from each start frame, each compared with ground truth (docs/estimate.md: why 3)
+    start_frames: list[int] = field(default_factory=lambda: [0, 10, 20])  # the motion early on
     iterations: int = 10  # L-BFGS iterations (strong-Wolfe line search) on theta
     lr: float = 1.0
     # positions: through the convolutions' geometry as well (our op has those gradients); features:
@@ -38,7 +38,7 @@ class EstimateConfig:
             raise ConfigError("estimate.gradients must list at least one of: positions, features")
         for g in self.gradients:
             choice("estimate.gradients", g, ESTIMATE_GRADIENTS)
-        for key in ("window", "iterations"):
+        for key in ("steps", "iterations"):
             positive(f"estimate.{key}", getattr(self, key))
         positive("estimate.starts", self.starts, strict=False)
         if self.starts == 0 and self.surface_points == 0:

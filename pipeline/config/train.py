@@ -20,12 +20,12 @@ class TrainConfig:
     position_gradients: bool = True
     checkpoint_every: int = 1000
     validate_every: int = 1000
-    validate_windows: int = 32  # validation windows, spread over the valid split (the time-to-accuracy curve)
+    validate_clips: int = 32  # validation clips, spread over the valid split (the time-to-accuracy curve)
     shuffle_buffer: int = 512
     seed: int = 0
     device: str = "cpu"
     # processes loading batches while the main one trains (0: it loads them itself); any number gives the
-    # same windows in the same order, so a run resumes with another
+    # same clips in the same order, so a run resumes with another
     num_workers: int = 0
     # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
     # changed (resume with the new values), never (move the old files aside and start afresh)
@@ -35,6 +35,6 @@ class TrainConfig:
         choice("train.lr_schedule", self.lr_schedule, ("reference", "paper", "cosine"))
         choice("train.resume", self.resume, ("auto", "changed", "never"))
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
-                    "checkpoint_every", "validate_every", "validate_windows", "shuffle_buffer"):
+                    "checkpoint_every", "validate_every", "validate_clips", "shuffle_buffer"):
             positive(f"train.{key}", getattr(self, key))
         positive("train.num_workers", self.num_workers, strict=False)

@@ -1,7 +1,7 @@
 """Viscosity from observed motion: gradient descent on nu through the trained network.
 
 The loss of one scene is the mean squared distance (mm^2) between the learned simulator and
-the observed frames over windows of `window` steps started from the observed state at each
+the observed frames over `steps` learned steps started from the observed state at each
 start frame, the network given the candidate nu as its fifth input feature. nu stays inside
 its bounds through nu = low + (high - low) sigmoid(theta), and theta is what is optimised.
 """
@@ -15,7 +15,7 @@ import torch
 
 from pipeline.errors import UserInputError
 from pipeline.store.scene import Scene
-from pipeline.model.integrate import finite, step, steps
+from pipeline.model import integrate
 
 MM2 = 1.0e6  # m^2 -> mm^2: a loss of order one for the optimiser
 
@@ -33,42 +33,42 @@ class Bounds:
         return math.log(s / (1 - s))
 
 
-def check_start_frames(scene_id: str, num_frames: int, starts: list[int], window: int) -> None:
-    """Every window of `window` steps from `starts` fits in the scene; else UserInputError naming the key and the
+def check_start_frames(scene_id: str, num_frames: int, starts: list[int], steps: int) -> None:
+    """`steps` steps from each of `starts` fit in the scene; else UserInputError naming the key and the
     scene's length (a start dropped silently would leave table3.md claiming frames it never used)."""
-    past = [f for f in starts if f + window >= num_frames]
+    past = [f for f in starts if f + steps >= num_frames]
     if past:
         raise UserInputError(f"estimate.start_frames={list(starts)}: scene {scene_id} has {num_frames} frames, so "
-                             f"no window of {window} steps (estimate.window) fits from frame(s) {past}; choose start "
-                             f"frames below {num_frames - window}")
+                             f"{steps} steps (estimate.steps) do not fit from frame(s) {past}; choose start "
+                             f"frames below {num_frames - steps}")
 
 
-class WindowLoss:
-    """loss(nu) of one scene: windows of `window` learned steps from the observed frames `starts`."""
+class ViscosityLoss:
+    """loss(nu) of one scene: `steps` learned steps from each of the observed frames `starts`."""
 
-    def __init__(self, net, scene: Scene, starts: list[int], window: int, position_gradients: bool, device):
-        check_start_frames(scene.scene_id, scene.num_frames, starts, window)
-        self.net, self.scene, self.window = net, scene, window
+    def __init__(self, net, scene: Scene, starts: list[int], steps: int, position_gradients: bool, device):
+        check_start_frames(scene.scene_id, scene.num_frames, starts, steps)
+        self.net, self.scene, self.steps = net, scene, steps
         self.starts, self.position_gradients = list(starts), position_gradients
         dtype = next(net.parameters()).dtype
         self.box, self.normals = scene.box.to(device, dtype), scene.box_normals.to(device, dtype)
-        frames = sorted({f + j for f in starts for j in range(window + 1)})
+        frames = sorted({f + j for f in starts for j in range(steps + 1)})
         self.frames = {f: (torch.from_numpy(scene.positions[f]).to(device, dtype),
                            torch.from_numpy(scene.velocities[f]).to(device, dtype)) for f in frames}
 
     def __call__(self, nu: torch.Tensor) -> torch.Tensor:
         def one(pos, vel):
-            return step(self.net, pos, vel, self.box, self.normals, nu, self.scene.dt, self.scene.gravity,
+            return integrate.step(self.net, pos, vel, self.box, self.normals, nu, self.scene.dt, self.scene.gravity,
                         self.position_gradients)
 
         total = nu.new_zeros(())
         for f in self.starts:
-            rolled = list(steps(one, *self.frames[f], self.window))
-            if len(rolled) < self.window or not finite(rolled[-1][0]):  # diverged: the loss is non-finite
+            rolled = list(integrate.steps(one, *self.frames[f], self.steps))
+            if len(rolled) < self.steps or not integrate.finite(rolled[-1][0]):  # diverged: the loss is non-finite
                 return nu * math.nan
             for j, (pos, *_) in enumerate(rolled, 1):
                 total = total + (pos - self.frames[f + j][0]).square().sum(-1).mean()
-        return MM2 * total / (len(self.starts) * self.window)
+        return MM2 * total / (len(self.starts) * self.steps)
 
 
 class _Diverged(Exception):
@@ -94,7 +94,7 @@ class Trace:
                 "evaluations": len(self.nu) - 1, "nu": self.nu, "loss": self.loss}
 
 
-def optimise(loss_fn: WindowLoss, bounds: Bounds, initial: float, ecfg) -> Trace:
+def optimise(loss_fn: ViscosityLoss, bounds: Bounds, initial: float, ecfg) -> Trace:
     """L-BFGS on theta from nu = initial; a non-finite loss, gradient or nu ends it as diverged."""
     dtype = next(loss_fn.net.parameters()).dtype
     theta = torch.tensor(bounds.theta(initial), dtype=dtype, requires_grad=True)
@@ -135,7 +135,7 @@ def optimise(loss_fn: WindowLoss, bounds: Bounds, initial: float, ecfg) -> Trace
 
 
 @torch.no_grad()
-def loss_surface(loss_fn: WindowLoss, bounds: Bounds, points: int) -> list[tuple[float, float]]:
+def loss_surface(loss_fn: ViscosityLoss, bounds: Bounds, points: int) -> list[tuple[float, float]]:
     """(nu, loss) on `points` values spread over the open interval of the bounds."""
     dtype = next(loss_fn.net.parameters()).dtype
     grid = np.linspace(bounds.low, bounds.high, points + 2)[1:-1]

@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 
 from pipeline import locks, tables, tracking
 from pipeline.errors import UserInputError
-from pipeline.estimate.optimize import (Bounds, WindowLoss, check_start_frames, initial_values, loss_surface,
+from pipeline.estimate.optimize import (Bounds, ViscosityLoss, check_start_frames, initial_values, loss_surface,
                                         optimise)
 from pipeline.store.scene import load_scene
 from pipeline.model.factory import torch_device
@@ -54,7 +54,7 @@ def observed_scenes(cfg) -> tuple[Store, list[str]]:
                              f"`lfcc data dataset=viscosity_small` or choose estimate.split / estimate.scenes")
     entries = store.manifest()["scenes"]
     for sid in chosen:
-        check_start_frames(sid, entries[sid]["frames"], list(ecfg.start_frames), ecfg.window)
+        check_start_frames(sid, entries[sid]["frames"], list(ecfg.start_frames), ecfg.steps)
     return store, chosen
 
 
@@ -100,7 +100,7 @@ def estimate_scene(net, store: Store, scene_id: str, index: int, cfg, device, pa
             print(f"  {scene_id} [{mode}]: finished earlier with the same settings ({part})", flush=True)
             results.append(done["result"])
             continue
-        loss_fn = WindowLoss(net, scene, list(ecfg.start_frames), ecfg.window, mode == "positions", device)
+        loss_fn = ViscosityLoss(net, scene, list(ecfg.start_frames), ecfg.steps, mode == "positions", device)
         if surface is None:
             surface = loss_surface(loss_fn, bounds, ecfg.surface_points) if ecfg.surface_points else []
         traces = []
@@ -113,7 +113,7 @@ def estimate_scene(net, store: Store, scene_id: str, index: int, cfg, device, pa
                   f"{trace['wall_s']:.1f} s", flush=True)
         result = {**scene_summary(scene_id, scene.viscosity, traces), "mode": mode,
                   "surface_min": min(surface, key=lambda p: p[1])[0] if surface else None,
-                  "particles": int(scene.positions.shape[1]), "windows": loss_fn.starts, "surface": surface,
+                  "particles": int(scene.positions.shape[1]), "start_frames": loss_fn.starts, "surface": surface,
                   "traces": traces, "wall_s": sum(t["wall_s"] for t in traces)}
         atomic_write_text(part, json.dumps({"settings": key, "result": result}, indent=1))
         results.append(result)
@@ -197,7 +197,7 @@ def header(tm, store: Store, cfg, results: list[dict], wall_s: float) -> str:
             f"{store.label}, {e.split} split. Each scene: {e.starts} random initial values in "
             f"[{e.init_range[0]}, {e.init_range[1]}], nu kept in ({e.bounds[0]}, {e.bounds[1]}) by a sigmoid, "
             f"L-BFGS for up to {e.iterations} iterations; loss: mean squared particle distance "
-            f"over windows of {e.window} learned steps from frames {list(e.start_frames)}. Relative error: mean "
+            f"over {e.steps} learned steps from each of frames {list(e.start_frames)}. Relative error: mean "
             f"over the starts of |estimate - true| / true. Modes: "
             + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in e.gradients)
             + f". Optimisation time: {sum(r['wall_s'] for r in results):.0f} s summed over the scenes and modes "

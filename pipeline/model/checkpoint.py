@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 
 from pipeline import tracking
 from pipeline.config import ModelConfig
+from pipeline.config.renamed import current_names
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import dlf_state
 from pipeline.model.factory import build_model
@@ -58,7 +59,8 @@ def save_weights(path: Path, model) -> None:
 
 def load_checkpoint(path: Path, model_file_ok: bool = False) -> dict:
     """A checkpoint written by `lfcc train` (or, with model_file_ok, a shipped model file: the network and its
-    config alone, pipeline.model.registry); weights_only=True, so nothing is unpickled."""
+    config alone, pipeline.model.registry), its config under today's key names (pipeline.config.renamed);
+    weights_only=True, so nothing is unpickled."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:  # torch's explanation runs to a page
@@ -80,6 +82,11 @@ def load_checkpoint(path: Path, model_file_ok: bool = False) -> dict:
     missing = set(keys) - set(state)
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {sorted(missing)}")
+    if isinstance(state.get("config"), (str, dict)):
+        try:
+            state["config"] = current_names(state["config"])
+        except Exception as err:  # noqa: BLE001 (one clear message for any unreadable config)
+            raise CheckpointError(f"{path}: its stored config is not readable ({_brief(err)})") from None
     return state
 
 

@@ -50,13 +50,13 @@ def steps(step_fn, pos, vel, count: int):
             return
 
 
-def window_steps(net, window: dict, position_gradients: bool = True) -> list[tuple]:
-    """The two steps of a training or validation window (n -> n+1 -> n+2): [(x, v, counts), ...], one entry
-    only when step 1 went non-finite. The window carries pos0, vel0, box, box_normals, dt, gravity and, for a
+def clip_steps(net, clip: dict, position_gradients: bool = True) -> list[tuple]:
+    """The two steps of a training or validation clip (n -> n+1 -> n+2): [(x, v, counts), ...], one entry
+    only when step 1 went non-finite. The clip carries pos0, vel0, box, box_normals, dt, gravity and, for a
     network that takes it, viscosity."""
-    viscosity = window["viscosity"] if net.config.use_viscosity else None
+    viscosity = clip["viscosity"] if net.config.use_viscosity else None
 
     def one(pos, vel):
-        return step(net, pos, vel, window["box"], window["box_normals"], viscosity, window["dt"], window["gravity"],
+        return step(net, pos, vel, clip["box"], clip["box_normals"], viscosity, clip["dt"], clip["gravity"],
                     position_gradients)
-    return list(steps(one, window["pos0"], window["vel0"], 2))
+    return list(steps(one, clip["pos0"], clip["vel0"], 2))

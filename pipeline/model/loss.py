@@ -1,9 +1,9 @@
-"""The loss of eqs. 16-17 (reference-notes §4) over the two steps of a window."""
+"""The loss of eqs. 16-17 (reference-notes §4) over the two steps of a clip."""
 from __future__ import annotations
 
 import torch
 
-from pipeline.model.integrate import window_steps
+from pipeline.model.integrate import clip_steps
 
 LOSS_SCALE = 128.0  # the reference's: total = 128 * mean over the batch
 
@@ -18,17 +18,17 @@ def position_loss(pred: torch.Tensor, target: torch.Tensor, neighbor_counts: tor
     return (phi * (err + 1e-9) ** (gamma / 2)).mean()
 
 
-def window_loss(net, window: dict, tcfg) -> torch.Tensor:
+def clip_loss(net, clip: dict, tcfg) -> torch.Tensor:
     """0.5 l(step 1) + 0.5 l(step 2), step 2 from step 1's prediction; nan when step 1 diverged. tcfg gives
     loss_gamma, neighbor_scale, naive_loss and position_gradients (TrainConfig)."""
     kw = dict(gamma=tcfg.loss_gamma, neighbor_scale=tcfg.neighbor_scale, naive=tcfg.naive_loss)
-    predicted = window_steps(net, window, tcfg.position_gradients)
+    predicted = clip_steps(net, clip, tcfg.position_gradients)
     if len(predicted) < 2:  # a diverged step 1: report it as a non-finite loss
         return predicted[0][0].new_tensor(float("nan"))
     (p1, _, n1), (p2, _, n2) = predicted
-    return 0.5 * position_loss(p1, window["pos1"], n1, **kw) + 0.5 * position_loss(p2, window["pos2"], n2, **kw)
+    return 0.5 * position_loss(p1, clip["pos1"], n1, **kw) + 0.5 * position_loss(p2, clip["pos2"], n2, **kw)
 
 
 def batch_loss(net, batch: list[dict], tcfg) -> torch.Tensor:
-    """The training objective: LOSS_SCALE times the mean window loss over the batch."""
-    return LOSS_SCALE * sum(window_loss(net, w, tcfg) for w in batch) / len(batch)
+    """The training objective: LOSS_SCALE times the mean clip loss over the batch."""
+    return LOSS_SCALE * sum(clip_loss(net, c, tcfg) for c in batch) / len(batch)

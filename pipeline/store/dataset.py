@@ -1,7 +1,7 @@
-"""Training windows from the store: frames (n, n+1, n+2) of one scene plus its boundary.
+"""Training clips from the store: a clip is frames (n, n+1, n+2) of one scene plus its boundary.
 
-A map-style dataset whose keys are (window index, rotation angle): `order(epoch)` lists an
-epoch's keys in the order training takes them (windows read in scene order, chunk-friendly,
+A map-style dataset whose keys are (clip index, rotation angle): `order(epoch)` lists an
+epoch's keys in the order training takes them (clips read in scene order, chunk-friendly,
 into a shuffle buffer and drawn from it at random, each with a random angle about y), from
 (seed, epoch) alone, so a DataLoader's workers only load what the main process names and any
 number of workers gives the same samples in the same order. Each process (each worker) opens
@@ -24,12 +24,12 @@ from pipeline.store.zarr_store import Store, StoreError, step_constants
 
 
 @dataclass
-class Window:
+class Clip:
     scene_id: str
-    frame: int  # n: the window is frames n, n+1, n+2
+    frame: int  # n, its first: a clip of 3 is frames n, n+1, n+2
 
 
-Key = tuple[int, float | None]  # (index into WindowDataset.windows, angle about y or None: not rotated)
+Key = tuple[int, float | None]  # (index into ClipDataset.clips, angle about y or None: not rotated)
 SCENES_KEPT = 8  # scenes whose static arrays a process keeps: a shuffle buffer spans a few scenes at a time
 
 
@@ -38,10 +38,10 @@ def rotation_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=np.float32)
 
 
-class WindowDataset(torch.utils.data.Dataset):
-    def __init__(self, store_path, split: str, window: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
+class ClipDataset(torch.utils.data.Dataset):
+    def __init__(self, store_path, split: str, frames: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
                  seed: int = 0, shard: tuple[int, int] = (0, 1)):
-        self.store_path, self.split, self.window = str(store_path), split, window
+        self.store_path, self.split, self.frames = str(store_path), split, frames
         self.rotate, self.shuffle_buffer, self.seed = rotate, shuffle_buffer, seed
         self._handles: tuple[int, Store, dict] | None = None  # (process id, its store, its open scenes)
         manifest = Store(self.store_path).manifest()["scenes"]
@@ -50,45 +50,44 @@ class WindowDataset(torch.utils.data.Dataset):
             raise StoreError(f"{self.store_path} has no complete scenes in split {split!r}: build the store with "
                              f"`lfcc data` (dataset.num_{split} > 0) or point dataset.store at one that has them")
         self.particles = {sid: int(manifest[sid]["particles"]) for sid in self.scene_ids}
-        windows = [Window(sid, n) for sid in self.scene_ids
-                   for n in range(manifest[sid]["frames"] - window + 1)]
-        self.windows = windows[shard[0]::shard[1]]  # (rank, world size) under torchrun
-        if not self.windows:  # else a training loop waits forever for its first sample
+        clips = [Clip(sid, n) for sid in self.scene_ids for n in range(manifest[sid]["frames"] - frames + 1)]
+        self.clips = clips[shard[0]::shard[1]]  # (rank, world size) under torchrun
+        if not self.clips:  # else a training loop waits forever for its first sample
             longest = max(manifest[sid]["frames"] for sid in self.scene_ids)
-            raise UserInputError(f"{self.store_path}: no {split} windows: a window takes {window} frames "
+            raise UserInputError(f"{self.store_path}: no {split} clips: a clip takes {frames} frames "
                                  f"(n, n+1, n+2), its {len(self.scene_ids)} scenes have at most {longest}; "
-                                 f"rebuild the store with a longer dataset.duration (at least {window - 1} frame "
+                                 f"rebuild the store with a longer dataset.duration (at least {frames - 1} frame "
                                  f"intervals, e.g. dataset.duration=1.0)")
 
     def __len__(self) -> int:
-        return len(self.windows)
+        return len(self.clips)
 
     def fingerprint(self) -> str:
         """The split's content (Store.fingerprint)."""
         return Store(self.store_path).fingerprint(self.scene_ids)
 
     def mean_particles(self) -> float:
-        """Fluid particles per window, averaged over the windows."""
-        return sum(self.particles[w.scene_id] for w in self.windows) / len(self.windows)
+        """Fluid particles per clip, averaged over the clips."""
+        return sum(self.particles[c.scene_id] for c in self.clips) / len(self.clips)
 
     def spread(self, count: int) -> list[int]:
-        """Indices of up to `count` windows evenly spaced over the split (every scene, start to end)."""
-        n = len(self.windows)
+        """Indices of up to `count` clips evenly spaced over the split (every scene, start to end)."""
+        n = len(self.clips)
         return sorted({k * n // min(count, n) for k in range(min(count, n))})
 
     def order(self, epoch: int) -> list[Key]:
         """The epoch's keys in training order; the same in every process for the same (seed, epoch)."""
         # [seed, epoch, 0]: the stream the single-process reader drew (0 was its worker id), so
-        # checkpoints written before the DataLoader resume on the same windows
+        # checkpoints written before the DataLoader resume on the same clips
         rng = np.random.default_rng([self.seed, epoch, 0])
         keys: list[Key] = []
         buffer: list[int] = []
 
-        def draw() -> None:  # a window from the buffer, then its angle: the order of the draws is the stream
+        def draw() -> None:  # a clip from the buffer, then its angle: the order of the draws is the stream
             i = buffer.pop(int(rng.integers(len(buffer))))
             keys.append((i, float(rng.uniform(0, 2 * math.pi)) if self.rotate else None))
 
-        for i in range(len(self.windows)):
+        for i in range(len(self.clips)):
             buffer.append(i)
             if len(buffer) >= self.shuffle_buffer:
                 draw()
@@ -98,7 +97,7 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, key: Key) -> dict:
         index, angle = key
-        return self.sample(self.windows[index], angle)
+        return self.sample(self.clips[index], angle)
 
     def __iter__(self):
         """The first epoch's samples in training order, loaded in this process (validation, checks)."""
@@ -126,21 +125,21 @@ class WindowDataset(torch.utils.data.Dataset):
                                 "gravity": np.asarray(gravity, dtype=np.float32)}
         return scenes[scene_id]
 
-    def sample(self, w: Window, angle: float | None = None) -> dict:
-        """Window w, rotated about y by angle (None: as stored)."""
-        s = self._scene(w.scene_id)
-        frames = slice(w.frame, w.frame + self.window)
-        pos = s["group"]["positions"][frames]
-        vel = s["group"]["velocities"][frames]
+    def sample(self, clip: Clip, angle: float | None = None) -> dict:
+        """The clip's frames, rotated about y by angle (None: as stored)."""
+        s = self._scene(clip.scene_id)
+        span = slice(clip.frame, clip.frame + self.frames)
+        pos = s["group"]["positions"][span]
+        vel = s["group"]["velocities"][span]
         box, normals, gravity = s["box"], s["normals"], s["gravity"]
         if angle is not None:
             R = rotation_y(angle)
             pos, vel, box, normals, gravity = pos @ R.T, vel @ R.T, box @ R.T, normals @ R.T, gravity @ R.T
-        item = {f"pos{k}": torch.from_numpy(np.ascontiguousarray(pos[k])) for k in range(self.window)}
-        item |= {f"vel{k}": torch.from_numpy(np.ascontiguousarray(vel[k])) for k in range(self.window)}
+        item = {f"pos{k}": torch.from_numpy(np.ascontiguousarray(pos[k])) for k in range(self.frames)}
+        item |= {f"vel{k}": torch.from_numpy(np.ascontiguousarray(vel[k])) for k in range(self.frames)}
         item |= {"box": torch.from_numpy(np.ascontiguousarray(box)),
                  "box_normals": torch.from_numpy(np.ascontiguousarray(normals)),
                  "viscosity": torch.tensor(s["viscosity"], dtype=torch.float32),
                  "dt": s["dt"], "gravity": torch.from_numpy(np.ascontiguousarray(gravity)),
-                 "scene_id": w.scene_id, "frame": w.frame}
+                 "scene_id": clip.scene_id, "frame": clip.frame}
         return item

@@ -28,7 +28,7 @@ def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str
     except StoreError as err:
         problems.append(str(err))
     if frames < 3:
-        problems.append(f"{where}: {frames} frames; a training window needs 3")
+        problems.append(f"{where}: {frames} frames; a training clip needs 3")
     return problems
 
 

@@ -2,7 +2,7 @@
 
 The main process names every batch (EpochBatches: the dataset's order, epoch after epoch, a
 batch may span two); train.num_workers worker processes only load them, so any number of
-workers gives the same windows in the same order, and a resumed run goes on where the
+workers gives the same clips in the same order, and a resumed run goes on where the
 checkpoint left off. The time spent waiting for batches is counted (data_wait_fraction).
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Iterator
 
 import torch
 
-from pipeline.store.dataset import Key, WindowDataset
+from pipeline.store.dataset import ClipDataset, Key
 
 PREFETCH_BATCHES = 2  # batches each worker loads ahead (torch's default, named)
 
@@ -25,7 +25,7 @@ class EpochBatches(torch.utils.data.Sampler):
     """Endless batches of keys from (epoch, taken) on: one iterator spans every epoch, so workers start
     once per run."""
 
-    def __init__(self, dataset: WindowDataset, batch_size: int, epoch: int = 0, taken: int = 0):
+    def __init__(self, dataset: ClipDataset, batch_size: int, epoch: int = 0, taken: int = 0):
         self.dataset, self.batch_size, self.epoch, self.taken = dataset, batch_size, epoch, taken
 
     def __iter__(self) -> Iterator[list[Key]]:
@@ -43,7 +43,7 @@ class Batches:
     """Endless batches of samples on `device`; .epoch and .taken are where the next batch starts (what a
     checkpoint records: the loader's prefetching runs ahead of it), .wait_s the seconds spent in next()."""
 
-    def __init__(self, dataset: WindowDataset, batch_size: int, epoch: int = 0, taken: int = 0,
+    def __init__(self, dataset: ClipDataset, batch_size: int, epoch: int = 0, taken: int = 0,
                  num_workers: int = 0, device: torch.device = torch.device("cpu")):
         self.size, self.batch_size, self.epoch, self.taken = len(dataset), batch_size, epoch, taken
         self.device, self.wait_s = device, 0.0

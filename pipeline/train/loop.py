@@ -3,12 +3,12 @@
 Loss of eqs. 16-17 over two steps (pipeline.model.loss), Adam with the step schedule,
 batches of scenes with different particle counts (a list), random rotation about y.
 Batches come through a DataLoader with train.num_workers workers (pipeline.train.batches): the
-same windows in the same order for any number; the share of wall time spent waiting for them is
+same clips in the same order for any number; the share of wall time spent waiting for them is
 logged (data_wait_fraction) and printed at the end. Checkpoints (pipeline.model.checkpoint) are
 written every train.checkpoint_every iterations and a rerun resumes from the last one with the same schedule, if its config differs only in
 keys safe to change (train.resume says what else to do). A checkpoint is written only when its
 weights and their loss are finite, and a non-finite loss or weights stop training, keeping the
-last good checkpoint. Under torchrun every rank trains on its own share of the windows and
+last good checkpoint. Under torchrun every rank trains on its own share of the clips and
 gradients are averaged (gloo on CPU, nccl on GPU).
 """
 from __future__ import annotations
@@ -28,19 +28,19 @@ from pipeline.dotted import flatten
 from pipeline.errors import ConfigError, StageFailed, UserInputError
 from pipeline.metrics import mean_distance_mm
 from pipeline.model.factory import build_model, torch_device
-from pipeline.model.integrate import window_steps
+from pipeline.model.integrate import clip_steps
 from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.train.batches import Batches, to_device
 from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
 from pipeline.train.progress import Clock, Curve, cores_used, duration, expected_seconds, load1
 
 # config keys a resumed run may change without train.resume=changed: they do not change what is learned
-# (train.num_workers changes who reads the windows, not which; stage: a key only old checkpoints carry;
+# (train.num_workers changes who reads the clips, not which; stage: a key only old checkpoints carry;
 # the model's inference-only keys, ModelConfig.RUNTIME_KEYS)
 SAFE_TO_CHANGE = ("train.iterations", "train.checkpoint_every", "train.validate_every", "train.device",
-                  "train.num_workers", "train.resume", "train.validate_windows", "tracking", "paths", "stage",
+                  "train.num_workers", "train.resume", "train.validate_clips", "tracking", "paths", "stage",
                   *(f"model.{key}" for key in ModelConfig.RUNTIME_KEYS))
 
 
@@ -136,12 +136,12 @@ def _distributed() -> tuple[int, int]:
 
 
 @torch.no_grad()
-def validation_errors(model, dataset: WindowDataset, device, limit: int = 32) -> dict[str, float]:
-    """Mean n+1 / n+2 particle distance in mm on up to `limit` validation windows spread over the split."""
+def validation_errors(model, dataset: ClipDataset, device, limit: int = 32) -> dict[str, float]:
+    """Mean n+1 / n+2 particle distance in mm on up to `limit` validation clips spread over the split."""
     errs = [[], []]
     for index in dataset.spread(limit):
         s = to_device(dataset[(index, None)], device)
-        predicted = window_steps(model, s)
+        predicted = clip_steps(model, s)
         if len(predicted) < 2:  # step 1 diverged: no step 2 from non-finite positions
             errs[0].append(math.inf)
             errs[1].append(math.inf)
@@ -151,11 +151,11 @@ def validation_errors(model, dataset: WindowDataset, device, limit: int = 32) ->
     return {"valid_n1_mm": sum(errs[0]) / len(errs[0]), "valid_n2_mm": sum(errs[1]) / len(errs[1])} if errs[0] else {}
 
 
-def measured_iteration_s(model, data: WindowDataset, tcfg, device) -> float:
+def measured_iteration_s(model, data: ClipDataset, tcfg, device) -> float:
     """Seconds one iteration should take on this machine: a forward and backward pass on a batch of
-    windows spread over the split (after one untimed pass), scaled to the split's mean particle count.
+    clips spread over the split (after one untimed pass), scaled to the split's mean particle count.
     Gradients are dropped, so the run trains as if it had not been measured."""
-    picked = [data.windows[i] for i in data.spread(tcfg.batch_size)]
+    picked = [data.clips[i] for i in data.spread(tcfg.batch_size)]
     batch = [to_device(data.sample(w), device) for w in picked]
 
     def one_pass() -> None:
@@ -169,17 +169,17 @@ def measured_iteration_s(model, data: WindowDataset, tcfg, device) -> float:
     return seconds * data.mean_particles() / (sum(data.particles[w.scene_id] for w in picked) / len(picked))
 
 
-def announce(model, data: WindowDataset, valid: WindowDataset | None, tcfg, start: int, device, world: int) -> float:
+def announce(model, data: ClipDataset, valid: ClipDataset | None, tcfg, start: int, device, world: int) -> float:
     """Print, before the first iteration, how long the run expects to take; the expected seconds."""
     iteration_s = measured_iteration_s(model, data, tcfg, device)
     validation_s = 0.0
     if valid is not None:
         t0 = time.perf_counter()
         validation_errors(model, valid, device, limit=1)
-        validation_s = (time.perf_counter() - t0) * len(valid.spread(tcfg.validate_windows))
+        validation_s = (time.perf_counter() - t0) * len(valid.spread(tcfg.validate_clips))
     expected = expected_seconds(iteration_s, validation_s, start, tcfg.iterations, tcfg.validate_every)
     print(f"lfcc train: {tcfg.iterations - start:,} iterations at batch {tcfg.batch_size} on "
-          f"{data.mean_particles():,.0f} fluid particles a window: expect about {duration(expected)} on "
+          f"{data.mean_particles():,.0f} fluid particles a clip: expect about {duration(expected)} on "
           f"{cores_used(world)} core(s) ({iteration_s:.2f} s an iteration, measured now; load {load1()})", flush=True)
     return expected
 
@@ -195,8 +195,8 @@ def train(cfg, run) -> Path:
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, t.iterations, t.lr_schedule))
-    data = WindowDataset(cfg.dataset.store, "train", shuffle_buffer=t.shuffle_buffer, seed=t.seed,
-                         shard=(rank, world))
+    data = ClipDataset(cfg.dataset.store, "train", shuffle_buffer=t.shuffle_buffer, seed=t.seed,
+                       shard=(rank, world))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
     fingerprint = data.fingerprint()
@@ -205,7 +205,7 @@ def train(cfg, run) -> Path:
     if state and rank == 0:
         print(f"lfcc train: resuming from {last} at iteration {start}")
     try:
-        valid = WindowDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
+        valid = ClipDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
     except ValueError:
         valid = None
     if rank == 0 and start < t.iterations:
@@ -224,7 +224,7 @@ def train(cfg, run) -> Path:
         wall = clock.seconds()
         row = {"iteration": iteration, "samples": iteration * t.batch_size * world, "wall_s": round(wall, 1),
                "core_hours": round(wall * cores_used(world) / 3600, 4),
-               **validation_errors(model, valid, device, t.validate_windows),
+               **validation_errors(model, valid, device, t.validate_clips),
                "loss": sum(losses) / len(losses) if losses else math.nan, "lr": sched.get_last_lr()[0], "load1": load1()}
         losses.clear()
         run.log_metrics({k: row[k] for k in curve_metrics}, step=iteration)

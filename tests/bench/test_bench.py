@@ -124,12 +124,12 @@ def test_without_native_bf16_no_bf16_floor_or_scale_rows_are_timed(monkeypatch):
 
 
 def test_training_iteration_takes_an_adam_step_on_the_paper_loss():
-    window = train.bench_window(30, 1 / 50)
-    torch.testing.assert_close(window["pos1"], window["pos0"] + window["vel0"] / 50
+    clip = train.bench_clip(30, 1 / 50)
+    torch.testing.assert_close(clip["pos1"], clip["pos0"] + clip["vel0"] / 50
                                + 0.5 * torch.tensor([0.0, -9.81, 0.0]) / 50 ** 2)
     net = CConvNet()
     before = [p.detach().clone() for p in net.parameters()]
-    train.iteration(net, window, position_gradients=True)()
+    train.iteration(net, clip, position_gradients=True)()
     assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters()))
     row = {"fluid": 30, "boundary": 10, "threads": 1, "ours_it_per_s": 4.0, "ours_no_position_grads_it_per_s": 5.0,
            "open3d_it_per_s": 2.0}
@@ -206,5 +206,5 @@ def test_the_open3d_variant_is_our_network_on_other_layers():
         feats, inp, geometry = ops.layer_inputs(net, pos, vel, box, normals)["conv1"]
         torch.testing.assert_close(o3d.conv1(feats, inp, pos, neighbors=geometry.neighbors),
                                    net.conv1(feats, inp, pos, geometry=geometry))
-    window = train.bench_window(80, 1 / 50)
-    train.iteration(o3d, window, position_gradients=False)()  # the loss's step runs on the Open3D variant
+    clip = train.bench_clip(80, 1 / 50)
+    train.iteration(o3d, clip, position_gradients=False)()  # the loss's step runs on the Open3D variant

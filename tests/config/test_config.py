@@ -148,7 +148,7 @@ def test_paths_follow_the_root_and_environment(monkeypatch, tmp_path):
     ("+model.colour=red", "model.colour"),
     ("train.num_workers=-1", "train.num_workers"),
     ("train.lr_schedule=linear", "train.lr_schedule"),
-    ("train.validate_windows=0", "train.validate_windows"),
+    ("train.validate_clips=0", "train.validate_clips"),
     ("bench.loader_batches=[0]", "bench.loader_batches"),
     ("bench.loader_workers=[2,-1]", "bench.loader_workers"),
 ])
@@ -216,3 +216,17 @@ def test_eval_has_its_own_device_key_defaulting_to_the_training_device():
 def test_rollout_has_its_own_device_key_defaulting_to_the_training_device():
     assert config.validate(composed("rollout", ["train.device=cuda"])).rollout.device == "cuda"
     assert config.validate(composed("rollout", ["train.device=cuda", "rollout.device=cpu"])).rollout.device == "cpu"
+
+
+def test_a_stored_config_is_read_under_todays_key_names():
+    """Checkpoints store their config: one written before a rename reads as if written today."""
+    from pipeline.config.renamed import RENAMED, current_names
+
+    today = flatten(OmegaConf.to_container(OmegaConf.structured(config.TrainStageConfig)))
+    assert set(RENAMED.values()) <= set(today) and not set(RENAMED) & set(today)  # every entry maps old to today's
+    stored = OmegaConf.to_yaml({"train": {"lr": 0.01, "validate_windows": 7}, "model": {"window": "none"}})
+    assert OmegaConf.create(current_names(stored)) == {"train": {"lr": 0.01, "validate_clips": 7},
+                                                      "model": {"window": "none"}}
+    assert current_names({"train": {"validate_windows": 7}}) == {"train": {"validate_clips": 7}}
+    written_today = OmegaConf.to_yaml({"train": {"validate_clips": 7}})
+    assert current_names(written_today) is written_today

@@ -14,7 +14,7 @@ import torch
 from conftest import LFCC, TINY, SilentBar, read_array, run_lfcc
 from pipeline.groundtruth import jobs
 from pipeline.scenes.spec import SceneSpec
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 from pipeline.train.batches import Batches
@@ -98,9 +98,9 @@ def test_verify_names_a_corrupted_chunk(tiny_data, tmp_path):
     assert r.returncode == 1 and "positions" in r.stderr
 
 
-def test_windows_are_consecutive_frames_rotated_about_y(tiny_data):
+def test_clips_are_consecutive_frames_rotated_about_y(tiny_data):
     root, store = tiny_data
-    ds = WindowDataset(store.path, "train", rotate=True, shuffle_buffer=4, seed=3)
+    ds = ClipDataset(store.path, "train", rotate=True, shuffle_buffer=4, seed=3)
     assert len(ds) == 2 * 9
     seen = set()
     for item in ds:

@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from conftest import run_lfcc
 from pipeline.config import EstimateConfig, ModelConfig
-from pipeline.estimate.optimize import Bounds, WindowLoss, initial_values, loss_surface, optimise
+from pipeline.estimate.optimize import Bounds, ViscosityLoss, initial_values, loss_surface, optimise
 from pipeline.store.scene import Scene
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.integrate import step
@@ -50,13 +50,13 @@ def observed(net, frames: int = 6) -> Scene:
 
 
 def ecfg(**changes):
-    return OmegaConf.structured(EstimateConfig(**{"starts": 3, "window": 2, "start_frames": [0, 2], **changes}))
+    return OmegaConf.structured(EstimateConfig(**{"starts": 3, "steps": 2, "start_frames": [0, 2], **changes}))
 
 
 @pytest.mark.slow
 def test_lbfgs_converges_to_the_true_viscosity_from_several_starts():
     net = toy_net()
-    loss_fn = WindowLoss(net, observed(net), [0, 2], 2, True, "cpu")
+    loss_fn = ViscosityLoss(net, observed(net), [0, 2], 2, True, "cpu")
     for initial in (0.02, 0.28):
         trace = optimise(loss_fn, Bounds(0.0, 0.5), initial, ecfg(iterations=20))
         assert trace.status != "diverged"
@@ -66,7 +66,7 @@ def test_lbfgs_converges_to_the_true_viscosity_from_several_starts():
 
 def test_the_loss_surface_has_its_minimum_at_the_true_viscosity():
     net = toy_net()
-    surface = loss_surface(WindowLoss(net, observed(net), [0, 2], 2, True, "cpu"), Bounds(0.0, 0.5), 12)
+    surface = loss_surface(ViscosityLoss(net, observed(net), [0, 2], 2, True, "cpu"), Bounds(0.0, 0.5), 12)
     nu, loss = zip(*surface)
     assert abs(nu[int(np.argmin(loss))] - TRUE_NU) <= 0.5 / 13  # within one grid spacing
     assert max(loss) > 100 * min(loss)  # the data do tell viscosities apart
@@ -93,7 +93,7 @@ class FrozenGeometry(torch.nn.Module):
 
 def test_the_loss_gradient_matches_finite_differences_through_positions():
     net = toy_net()
-    loss_fn = WindowLoss(net, observed(net), [0, 1], 3, True, "cpu")
+    loss_fn = ViscosityLoss(net, observed(net), [0, 1], 3, True, "cpu")
     bounds = Bounds(0.0, 0.5)
     theta = torch.tensor(bounds.theta(0.09), dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda t: loss_fn(bounds.nu(t)), (theta,), eps=1e-6, atol=1e-6, rtol=1e-4)
@@ -104,15 +104,15 @@ def test_features_only_gradient_matches_finite_differences_with_the_geometry_hel
     scene, bounds = observed(net), Bounds(0.0, 0.5)
     theta = torch.tensor(bounds.theta(0.09), dtype=torch.float64, requires_grad=True)
     frozen = FrozenGeometry(net)
-    WindowLoss(frozen, scene, [0, 1], 3, False, "cpu")(bounds.nu(theta.detach()))  # records the geometry
+    ViscosityLoss(frozen, scene, [0, 1], 3, False, "cpu")(bounds.nu(theta.detach()))  # records the geometry
 
     def held(t):
         frozen.calls = 0
-        return WindowLoss(frozen, scene, [0, 1], 3, False, "cpu")(bounds.nu(t))
+        return ViscosityLoss(frozen, scene, [0, 1], 3, False, "cpu")(bounds.nu(t))
 
     assert torch.autograd.gradcheck(held, (theta,), eps=1e-6, atol=1e-6, rtol=1e-4)
     nu = bounds.nu(theta)
-    WindowLoss(net, scene, [0, 1], 3, False, "cpu")(nu).backward()  # what lfcc estimate computes
+    ViscosityLoss(net, scene, [0, 1], 3, False, "cpu")(nu).backward()  # what lfcc estimate computes
     frozen_grad = torch.autograd.grad(held(theta), theta)[0]
     assert float(theta.grad) == pytest.approx(float(frozen_grad), rel=1e-10)
 
@@ -124,7 +124,7 @@ def test_position_gradients_change_the_gradient():
     grads = []
     for flag in (True, False):
         nu = torch.tensor(0.09, dtype=torch.float64, requires_grad=True)
-        WindowLoss(net, scene, [0], 3, flag, "cpu")(nu).backward()
+        ViscosityLoss(net, scene, [0], 3, flag, "cpu")(nu).backward()
         grads.append(float(nu.grad))
     assert grads[0] != pytest.approx(grads[1], rel=1e-6)
 
@@ -133,7 +133,7 @@ def test_a_non_finite_loss_is_reported_as_diverged():
     net = toy_net()
     with torch.no_grad():
         net.dense3.bias[0] = float("nan")
-    trace = optimise(WindowLoss(net, observed(toy_net()), [0], 2, True, "cpu"), Bounds(0.0, 0.5), 0.1, ecfg())
+    trace = optimise(ViscosityLoss(net, observed(toy_net()), [0], 2, True, "cpu"), Bounds(0.0, 0.5), 0.1, ecfg())
     assert trace.status == "diverged" and "non-finite loss" in trace.reason and trace.estimate is None
 
 
@@ -146,7 +146,7 @@ def test_initial_values_are_seeded_and_inside_the_range():
 
 @pytest.mark.parametrize("bad, expected", [("estimate.init_range=[0.0,0.3]", "strictly inside"),
                                            ("estimate.gradients=[geometry]", "estimate.gradients"),
-                                           ("estimate.window=0", "estimate.window")])
+                                           ("estimate.steps=0", "estimate.steps")])
 def test_bad_settings_are_refused_naming_the_key(out_root, bad, expected):
     r = run_lfcc("estimate", bad)
     assert r.returncode == 2 and expected in r.stderr, r.stderr
@@ -159,7 +159,7 @@ def test_a_model_without_viscosity_input_is_refused(tiny_data, tmp_path):
     weights = tmp_path / "dlf.pt"
     torch.save(to_dlf(CConvNet().state_dict()), weights)
     r = run_lfcc("estimate", f"dataset.store={store.path}", f"estimate.checkpoint=dlf:{weights}",
-                 "estimate.start_frames=[0,3]", root=tmp_path / "out")  # windows that fit the 11-frame scenes
+                 "estimate.start_frames=[0,3]", root=tmp_path / "out")  # steps that fit the 11-frame scenes
     assert r.returncode == 2 and "without viscosity as an input" in r.stderr, r.stderr
     assert not (tmp_path / "out" / "estimates").exists()
 
@@ -202,14 +202,14 @@ def test_a_rerun_reuses_finished_scene_results_with_the_same_settings(monkeypatc
     monkeypatch.setattr(stage, "load_scene", lambda store, sid, device: scene)
     cfg = OmegaConf.create({"estimate": OmegaConf.to_container(ecfg(starts=1, iterations=2, surface_points=0,
                                                                     gradients=["positions"]))})
-    key = {"model": "toy", "window": 2}
+    key = {"model": "toy", "steps": 2}
     first = stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, key)
     calls = []
     monkeypatch.setattr(stage, "optimise", lambda *a: calls.append(a))
     again = stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, key)
     assert not calls and again == json.loads(json.dumps(first))
     with pytest.raises(AttributeError):  # a changed setting: computed anew (here by the stub, which returns None)
-        stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, {**key, "window": 3})
+        stage.estimate_scene(net, None, "toy", 0, cfg, "cpu", tmp_path, {**key, "steps": 3})
     assert calls
 
 
@@ -218,4 +218,4 @@ def test_start_frames_past_the_scene_are_refused_naming_the_key():
 
     net = toy_net()
     with pytest.raises(UserInputError, match=r"estimate.start_frames=\[9\].*below 3"):
-        WindowLoss(net, observed(net), [9], 3, True, "cpu")
+        ViscosityLoss(net, observed(net), [9], 3, True, "cpu")

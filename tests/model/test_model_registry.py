@@ -74,5 +74,13 @@ def test_every_shipped_model_matches_its_card_and_loads_by_name(name):
     assert set(card["metrics"]) >= {"test_n1_mm", "test_n2_mm"} and card["dataset"]["name"]
 
 
+def test_the_shipped_models_config_stored_before_a_key_rename_reads_under_todays_names():
+    """paper-cpu-v1 was trained when train.validate_clips was train.validate_windows; its file stays as shipped."""
+    path = registry.resolve("paper-cpu-v1")
+    assert "validate_windows: 32" in torch.load(path, weights_only=True)["config"]
+    stored = load_checkpoint(path, model_file_ok=True)["config"]
+    assert "validate_windows" not in stored and "validate_clips: 32" in stored
+
+
 def test_models_are_shipped():
     assert registry.names(), "models/ holds no shipped model"

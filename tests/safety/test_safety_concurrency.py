@@ -19,7 +19,7 @@ from conftest import TINY, read_array, run_lfcc
 from pipeline.errors import UserInputError
 from pipeline.model.checkpoint import CheckpointError, load_checkpoint, trained_model
 from pipeline.store import interchange
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.store.zarr_store import Store, StoreError
 from pipeline.store.scene import load_scene
 
@@ -244,7 +244,7 @@ def test_train_and_eval_refuse_a_scene_that_changed_after_writing(tiny_data, tmp
         arr = zarr.open_group(copy.scene_dir(sid), mode="r+")["velocities"]
         arr[0] = arr[0] + 1.0
     with pytest.raises(StoreError, match=r"scene .*-train-.*'velocities' does not match its checksum.*lfcc data"):
-        list(WindowDataset(copy.path, "train", shuffle_buffer=1))
+        list(ClipDataset(copy.path, "train", shuffle_buffer=1))
     with pytest.raises(StoreError, match=r"'velocities' does not match its checksum"):
         load_scene(copy, copy.scenes("test")[0], "cpu")
     good = copy.scenes("valid")[0]

@@ -26,7 +26,7 @@ from pipeline.paths import CONF_DIR, atomic_write_text, job_dir, rmtree_inside, 
 from pipeline.scenes import containers, sampling, shapes
 from pipeline.scenes.spec import SceneSpec, validate
 from pipeline.store import interchange
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.store.zarr_store import Store, StoreError
 
 config.register()
@@ -290,19 +290,19 @@ def test_scenes_with_an_open_obj_body_exit_2(tmp_path):
     assert r.returncode == 2 and "open.obj: not closed" in r.stderr and "Traceback" not in r.stderr
 
 
-# -- 4. no training windows ------------------------------------------------------------------------------
+# -- 4. no training clips --------------------------------------------------------------------------------
 
-def test_scenes_too_short_for_a_window_say_so_instead_of_hanging(tmp_path):
+def test_scenes_too_short_for_a_clip_say_so_instead_of_hanging(tmp_path):
     store = Store(tmp_path / "short.zarr").create("short", 1)
     store.write_scene("short-train-00000", "train", tiny_arrays(2), {"spec": {}}, 16)
-    with pytest.raises(UserInputError, match="no train windows: a window takes 3 frames .* at most 2; .*"
+    with pytest.raises(UserInputError, match="no train clips: a clip takes 3 frames .* at most 2; .*"
                                              "longer dataset.duration"):
-        WindowDataset(store.path, "train")
+        ClipDataset(store.path, "train")
 
 
 def test_data_refuses_a_duration_too_short_for_training(tmp_path):
     r = run_lfcc("data", "dataset=demo", "dataset.duration=0.02", "tracking=off", root=tmp_path / "out")
-    assert r.returncode == 2 and "dataset.duration=0.02" in r.stderr and "3 a training window needs" in r.stderr
+    assert r.returncode == 2 and "dataset.duration=0.02" in r.stderr and "3 a training clip needs" in r.stderr
     assert not (tmp_path / "out").exists()
 
 

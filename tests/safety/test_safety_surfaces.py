@@ -273,9 +273,9 @@ def test_estimate_start_frames_past_the_scene_are_refused_before_work(tmp_path, 
     from pipeline.estimate import stage
 
     store = tiny_store(tmp_path / "s.zarr", 16)
-    cfg = composed("estimate", f"dataset.store={store.path}", f"estimate.start_frames={starts}", "estimate.window=3")
-    with pytest.raises(UserInputError, match=rf"estimate.start_frames=.*: scene viscous-0 has 16 frames, so no window "
-                                             rf"of 3 steps \(estimate.window\) fits from frame\(s\) {past}; choose "
+    cfg = composed("estimate", f"dataset.store={store.path}", f"estimate.start_frames={starts}", "estimate.steps=3")
+    with pytest.raises(UserInputError, match=rf"estimate.start_frames=.*: scene viscous-0 has 16 frames, so 3 steps "
+                                             rf"\(estimate.steps\) do not fit from frame\(s\) {past}; choose "
                                              rf"start frames below 13"):
         stage.observed_scenes(cfg)
 

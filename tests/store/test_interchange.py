@@ -12,7 +12,7 @@ from conftest import read_array, run_lfcc
 from pipeline.evaluate import protocol
 from pipeline.store.scene import load_scene
 from pipeline.store import interchange
-from pipeline.store.dataset import Window, WindowDataset
+from pipeline.store.dataset import Clip, ClipDataset
 from pipeline.store.verify import verify_store
 from pipeline.store.zarr_store import Store
 
@@ -206,8 +206,8 @@ def test_import_of_a_lagrangebench_data_set(tmp_path, capsys):
     np.testing.assert_allclose(read_array(store, sid, "velocities"), np.broadcast_to(VELOCITY, (FRAMES, 60, 3)), atol=1e-5)
     assert read_array(store, sid, "boundary_points").shape == (len(lagrangebench_trajectory(0, False)[1]) - 60, 3)
     # train and eval step with the data set's 20 Hz and zero gravity: the gravity-only baseline is exact here
-    window = WindowDataset(store.path, "train", shuffle_buffer=1).sample(Window(sid, 0), angle=1.0)
-    assert window["dt"] == 1 / 20 and window["gravity"].tolist() == [0, 0, 0]
+    clip = ClipDataset(store.path, "train", shuffle_buffer=1).sample(Clip(sid, 0), angle=1.0)
+    assert clip["dt"] == 1 / 20 and clip["gravity"].tolist() == [0, 0, 0]
     scene = load_scene(store, sid, "cpu")
     pos, vel = protocol.GravityOnly(scene, "cpu")(*scene.state(0, "cpu"))
     np.testing.assert_allclose(pos.numpy(), scene.positions[1], atol=1e-6)

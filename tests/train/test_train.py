@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from conftest import LFCC, run_lfcc, tiny_checkpoint
 from pipeline import config
@@ -16,9 +17,9 @@ from pipeline.model.cconv_net import CConvNet
 from pipeline.model.dlf_weights import WeightsError, dlf_state, from_dlf, to_dlf
 from pipeline.model.factory import build_model
 from pipeline.paths import CONF_DIR
-from pipeline.store.dataset import WindowDataset
-from pipeline.model.checkpoint import CheckpointError, load_checkpoint
-from pipeline.model.loss import batch_loss, window_loss
+from pipeline.store.dataset import ClipDataset
+from pipeline.model.checkpoint import CheckpointError, load_checkpoint, trained_model
+from pipeline.model.loss import batch_loss, clip_loss
 from pipeline.train.loop import lr_factor
 
 config.register()
@@ -35,16 +36,16 @@ def test_a_few_iterations_decrease_the_loss(tiny_data, tmp_path):
         cfg = compose(config_name="train")
     torch.manual_seed(0)
     model = build_model(cfg.model)
-    windows = [w for k, w in enumerate(WindowDataset(store.path, "train", rotate=False, shuffle_buffer=1)) if k < 6]
+    clips = [c for k, c in enumerate(ClipDataset(store.path, "train", rotate=False, shuffle_buffer=1)) if k < 6]
 
     def mean_loss():
         with torch.no_grad():
-            return float(sum(window_loss(model, s, cfg.train) for s in windows)) / len(windows)
+            return float(sum(clip_loss(model, s, cfg.train) for s in clips)) / len(clips)
 
     before = mean_loss()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3, eps=1e-6)
     for _ in range(3):
-        for s in windows:
+        for s in clips:
             opt.zero_grad()
             batch_loss(model, [s], cfg.train).backward()
             opt.step()
@@ -74,6 +75,23 @@ def test_resume_after_a_kill_gives_the_same_parameters(tiny_data, tmp_path, work
     assert sa["iteration"] == sb["iteration"] == 12
     for k in sa["model"]:
         assert torch.equal(sa["model"][k], sb["model"][k]), k
+
+
+def test_a_checkpoint_stored_before_a_key_rename_resumes_and_loads(tiny_data, tmp_path):
+    """A last.pt whose config says train.validate_windows (train.validate_clips' old name): eval's loader
+    reads it under today's name and a rerun resumes it as unchanged."""
+    root, store = tiny_data
+    args = train_args(store, "train.validate_every=100", "tracking=off")
+    assert run_lfcc(*args, "train.iterations=1", root=tmp_path).returncode == 0
+    last = tiny_checkpoint(tmp_path)
+    state = torch.load(last, weights_only=True)
+    stored = OmegaConf.create(state["config"])
+    stored.train.validate_windows = stored.train.pop("validate_clips")
+    torch.save({**state, "config": OmegaConf.to_yaml(stored)}, last)
+    assert trained_model(last).config["train"]["validate_clips"] == 32
+    resumed = run_lfcc(*args, "train.iterations=2", root=tmp_path)
+    assert resumed.returncode == 0 and "resuming" in resumed.stdout, resumed.stderr[-2000:]
+    assert load_checkpoint(last)["iteration"] == 2
 
 
 def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path):

@@ -1,16 +1,16 @@
-"""Training batches through the DataLoader: the same windows in the same order with any number of workers,
+"""Training batches through the DataLoader: the same clips in the same order with any number of workers,
 resumable at (epoch, taken), the time spent waiting for them counted."""
 import math
 
 import pytest
 import torch
 
-from pipeline.store.dataset import WindowDataset
+from pipeline.store.dataset import ClipDataset
 from pipeline.train.batches import Batches
 
 
 def dataset(store, **kw):
-    return WindowDataset(store.path, "train", shuffle_buffer=4, seed=3, **kw)
+    return ClipDataset(store.path, "train", shuffle_buffer=4, seed=3, **kw)
 
 
 def same(a: dict, b: dict) -> bool:
@@ -18,7 +18,7 @@ def same(a: dict, b: dict) -> bool:
                                         for k, v in a.items())
 
 
-def test_an_epoch_takes_every_window_once_in_a_new_order_and_rotation(tiny_data):
+def test_an_epoch_takes_every_clip_once_in_a_new_order_and_rotation(tiny_data):
     _, store = tiny_data
     ds = dataset(store)
     first, second = ds.order(0), ds.order(1)
@@ -29,8 +29,8 @@ def test_an_epoch_takes_every_window_once_in_a_new_order_and_rotation(tiny_data)
 
 
 @pytest.mark.parametrize("workers", [0, 2])
-def test_the_loader_yields_the_windows_loaded_directly_in_training_order(tiny_data, workers):
-    """Batches of 5 over 18 windows: batches span epochs; each sample equals the one loaded in this process."""
+def test_the_loader_yields_the_clips_loaded_directly_in_training_order(tiny_data, workers):
+    """Batches of 5 over 18 clips: batches span epochs; each sample equals the one loaded in this process."""
     _, store = tiny_data
     ds = dataset(store)
     direct = [ds[key] for epoch in range(3) for key in ds.order(epoch)]

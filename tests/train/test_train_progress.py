@@ -35,7 +35,7 @@ def test_expected_seconds_count_iterations_and_validations():
 
 def args(store, *extra):
     return ["train", f"dataset.store={store}", "dataset.name=tiny", "train.batch_size=1", "train.shuffle_buffer=4",
-            "train.validate_every=2", "train.checkpoint_every=2", "train.validate_windows=2", *extra]
+            "train.validate_every=2", "train.checkpoint_every=2", "train.validate_clips=2", *extra]
 
 
 def test_the_curve_is_written_tracked_and_joined_across_a_resume(tiny_data, tmp_path):
