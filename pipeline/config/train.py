@@ -18,20 +18,20 @@ class TrainConfig:
     neighbor_scale: float = 40.0
     naive_loss: bool = False
     position_gradients: bool = True
-    # learned steps per training sample, each from the last one's prediction, the loss the mean over all of
-    # them (the paper's 2); a sample then spans horizon + 1 frames
+    # learned steps per training clip, each from the last one's prediction, the loss the mean over all of
+    # them (the paper's 2); a clip then spans horizon + 1 frames
     horizon: int = 2
-    # m: GNS input noise (pipeline/train/noise.py): each sample's x^n moved by delta and v^n by delta / dt,
+    # m: GNS input noise (pipeline/train/noise.py): each clip's x^n moved by delta and v^n by delta / dt,
     # delta ~ N(0, input_noise^2) per particle and axis, its targets by delta; 0: the paper's clean inputs
     input_noise: float = 0.0
     checkpoint_every: int = 1000
     validate_every: int = 1000
-    validate_windows: int = 32  # validation windows, spread over the valid split (the time-to-accuracy curve)
+    validate_clips: int = 32  # validation clips, spread over the valid split (the time-to-accuracy curve)
     shuffle_buffer: int = 512
     seed: int = 0
     device: str = "cpu"
     # processes loading batches while the main one trains (0: it loads them itself); any number gives the
-    # same windows in the same order, so a run resumes with another
+    # same clips in the same order, so a run resumes with another
     num_workers: int = 0
     # a rerun finding last.pt: auto (resume if the config differs only in keys safe to change, else refuse),
     # changed (resume with the new values), never (move the old files aside and start afresh)
@@ -41,7 +41,7 @@ class TrainConfig:
         choice("train.lr_schedule", self.lr_schedule, ("reference", "paper", "cosine"))
         choice("train.resume", self.resume, ("auto", "changed", "never"))
         for key in ("iterations", "batch_size", "lr", "adam_eps", "loss_gamma", "neighbor_scale",
-                    "checkpoint_every", "validate_every", "validate_windows", "shuffle_buffer", "horizon"):
+                    "checkpoint_every", "validate_every", "validate_clips", "shuffle_buffer", "horizon"):
             positive(f"train.{key}", getattr(self, key))
         positive("train.input_noise", self.input_noise, strict=False)
         positive("train.num_workers", self.num_workers, strict=False)

@@ -18,7 +18,7 @@ def noise_generator(seed: int, iteration: int, rank: int) -> torch.Generator:
 
 
 def with_input_noise(batch: list[dict], std: float, generator: torch.Generator) -> list[dict]:
-    """The batch with each sample's fluid inputs and targets moved by delta ~ N(0, std^2) per particle and axis
+    """The batch with each clip's fluid inputs and targets moved by delta ~ N(0, std^2) per particle and axis
     (pos0 and every pos<k> by delta, vel0 by delta / dt); std 0: the batch itself."""
     if std == 0:
         return batch

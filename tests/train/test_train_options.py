@@ -11,15 +11,15 @@ from pipeline.config import TrainConfig
 from pipeline.errors import ConfigError
 from pipeline.model.cconv_net import CConvNet
 from pipeline.model.checkpoint import load_checkpoint
-from pipeline.model.integrate import window_steps
-from pipeline.model.loss import position_loss, window_loss
-from pipeline.store.dataset import WindowDataset
+from pipeline.model.integrate import clip_steps
+from pipeline.model.loss import position_loss, clip_loss
+from pipeline.store.dataset import ClipDataset
 from pipeline.train.noise import noise_generator, with_input_noise
 
 
 def first_sample(store, frames: int) -> dict:
-    data = WindowDataset(store.path, "train", window=frames, rotate=False, shuffle_buffer=1)
-    return data.sample(data.windows[0])
+    data = ClipDataset(store.path, "train", frames=frames, rotate=False, shuffle_buffer=1)
+    return data.sample(data.clips[0])
 
 
 def net() -> CConvNet:
@@ -30,19 +30,19 @@ def net() -> CConvNet:
 def test_horizon_two_is_the_papers_loss_bit_for_bit(tiny_data):
     _, store = tiny_data
     sample, model, tcfg = first_sample(store, 3), net(), TrainConfig()
-    (p1, _, n1), (p2, _, n2) = window_steps(model, sample)
+    (p1, _, n1), (p2, _, n2) = clip_steps(model, sample)
     papers = 0.5 * position_loss(p1, sample["pos1"], n1) + 0.5 * position_loss(p2, sample["pos2"], n2)
-    assert tcfg.horizon == 2 and torch.equal(window_loss(model, sample, tcfg), papers)
+    assert tcfg.horizon == 2 and torch.equal(clip_loss(model, sample, tcfg), papers)
 
 
 def test_a_longer_horizon_averages_the_loss_of_every_step(tiny_data):
     _, store = tiny_data
     sample, model = first_sample(store, 5), net()
-    steps = window_steps(model, sample, count=4)
+    steps = clip_steps(model, sample, count=4)
     by_hand = sum(position_loss(p, sample[f"pos{k}"], n) for k, (p, _, n) in enumerate(steps, start=1)) / 4
-    loss = window_loss(model, sample, replace(TrainConfig(), horizon=4))
+    loss = clip_loss(model, sample, replace(TrainConfig(), horizon=4))
     assert len(steps) == 4 and torch.allclose(loss, by_hand, rtol=1e-6)
-    assert not torch.allclose(loss, window_loss(model, sample, TrainConfig()))
+    assert not torch.allclose(loss, clip_loss(model, sample, TrainConfig()))
 
 
 def test_training_with_a_horizon_and_noise_runs_and_records_them(tiny_data, tmp_path):
