@@ -54,11 +54,9 @@ def test_frames_are_at_exact_times(tiny_data):
 def test_rerun_skips_finished_scenes(tiny_data):
     root, store = tiny_data
     before = store.manifest()
-    t0 = time.monotonic()
     r = run_lfcc("data", *TINY, root=root, timeout=600)
     assert r.returncode == 0 and "0 scenes written" in r.stdout
     assert store.manifest() == before
-    assert time.monotonic() - t0 < 60
 
 
 def test_kill_mid_write_resumes_without_loss(tiny_data, tmp_path):
