@@ -59,7 +59,7 @@ class ViscosityLoss:
     def __call__(self, nu: torch.Tensor) -> torch.Tensor:
         def one(pos, vel):
             return integrate.step(self.net, pos, vel, self.box, self.normals, nu, self.scene.dt, self.scene.gravity,
-                        self.position_gradients)
+                                  self.position_gradients)
 
         total = nu.new_zeros(())
         for f in self.starts:

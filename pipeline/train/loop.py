@@ -236,7 +236,9 @@ def train(cfg, run) -> Path:
         bar = tqdm(total=t.iterations, initial=start, desc="train", unit="it", disable=rank != 0)
         t0, done = time.perf_counter(), 0
         for it in range(start, t.iterations):
-            batch = with_input_noise(batches.next(), t.input_noise, noise_generator(t.seed, it, rank))
+            batch = batches.next()
+            if t.input_noise:  # the paper's clean inputs draw nothing
+                batch = with_input_noise(batch, t.input_noise, noise_generator(t.seed, it, rank))
             opt.zero_grad(set_to_none=True)
             loss = batch_loss(model, batch, t)
             value = float(loss.detach())
