@@ -7,7 +7,7 @@ boundary_guard) are one Guards value, built from the rollout config in one place
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +16,10 @@ from tqdm import tqdm
 from pipeline.errors import NonFiniteState, UserInputError
 from pipeline.paths import CONF_DIR
 from pipeline.rollout.export import Exporter
-from pipeline.rollout.measure import Measures, speed_bound, summarize
-from pipeline.rollout.render import Renderer, gif, view_bounds
-from pipeline.rollout.simulate import Guards, Rollout
+from pipeline.rollout.measure import Measures, summarize
+from pipeline.rollout.render import Film, Renderer, view_bounds
+from pipeline.rollout.simulate import Frame, Guards, Rollout
+from pipeline.rollout.writer import Writer
 from pipeline.scenes.spec import SceneSpec, validate
 
 PRESETS = CONF_DIR / "rollout" / "scenes"
@@ -68,29 +69,41 @@ def guard_settings(rcfg) -> dict:
 
 def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
          keep: bool = False, density_every: int = 1) -> Result:
-    """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised."""
+    """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised. Exports and
+    pictures are written by a Writer beside the simulation, every rcfg.render_every-th frame drawn."""
     sim = Rollout(net, spec, device, guards(rcfg), rcfg.domain_box, rcfg.viscosity)
     measures = Measures(sim.domain, spec.particle_radius, density_every)
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
-    renderer = (Renderer(sim.domain.meshes(), view_bounds(spec), speed_bound(spec), title)
-                if out is not None and rcfg.render else None)
-    pngs, kept, error = [], [], None
+    film = (Film(Renderer(sim.domain.meshes(), view_bounds(spec), spec.particle_radius, title), out, rcfg.gif_fps)
+            if out is not None and rcfg.render else None)
+    kept, files, error = [], [], None
     start = time.perf_counter()
-    with tqdm(total=steps + 1, desc=spec.scene_id, unit="frame", leave=False) as bar:
+    with Writer() as writer, tqdm(total=steps + 1, desc=spec.scene_id, unit="frame", leave=False) as bar:
         try:
             for f in sim.frames(steps):
                 measures.add(f)
-                if exporter:
-                    exporter.add(f)
-                if renderer and f.index % rcfg.render_every == 0:
-                    pngs.append(renderer.png(out / "png" / f"frame_{f.index:05d}.png", f.pos, f.vel,
-                                             f"frame {f.index}, t = {f.time:.2f} s, {len(f.ids)} particles"))
+                drawn = film if film and f.index % rcfg.render_every == 0 else None
+                if exporter or drawn:
+                    writer.submit(_write, own_copy(f), exporter, drawn)
                 if keep:
                     kept.append((f.ids, f.pos, f.vel))
                 bar.update(1)
         except NonFiniteState as err:
             error = err
-    files = exporter.close() if exporter else []
-    if pngs:
-        files.append(gif(pngs, out / "rollout.gif", rcfg.gif_fps))
+        for part in (exporter, film):
+            if part:
+                writer.submit(lambda p: files.extend(p.close()), part)
+        writer.close()
     return Result(measures.rows, summarize(measures.rows, error), error, kept, files, time.perf_counter() - start)
+
+
+def own_copy(f: Frame) -> Frame:
+    """The frame with arrays of its own: the writer reads them while the simulation goes on, whose numpy
+    arrays may be views of its tensors."""
+    return replace(f, pos=f.pos.copy(), vel=f.vel.copy(), ids=f.ids.copy())
+
+
+def _write(f: Frame, *parts) -> None:
+    for part in parts:
+        if part:
+            part.add(f)

@@ -28,7 +28,7 @@ from pipeline.locks import output_folder
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.groundtruth.jobs import simulate
 from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
-from pipeline.rollout.render import Renderer, view_bounds
+from pipeline.rollout.render import Renderer, speed_scale, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
 from pipeline.rollout.run import guard_settings, load_scene, roll
 from pipeline.scenes.spec import SceneSpec
@@ -191,9 +191,10 @@ def _picture(spec: SceneSpec, title: str, c: dict, frame_of, out: Path) -> Path 
     ids, pos, vel = frame_of(first["frame"])
     finite = np.isfinite(pos).all(1) & np.isfinite(vel).all(1)
     highlight = np.isin(ids, first["particles"])[finite]
-    renderer = Renderer(spec.domain().meshes(), view_bounds(spec), c["speed_bound"], title)
+    renderer = Renderer(spec.domain().meshes(), view_bounds(spec), spec.particle_radius, title)
     return renderer.png(out / "png" / f"{c['scene']}-{c['simulator']}.png", pos[finite], vel[finite],
-                        f"{c['simulator']}: {first['check']} at frame {first['frame']}", highlight)
+                        f"{c['simulator']}: {first['check']} at frame {first['frame']}", speed_scale([vel[finite]]),
+                        highlight)
 
 
 def run_case(cfg, tm, net, device, ref: str, name: str, spec: SceneSpec, simulator: str, thresholds: dict,

@@ -7,6 +7,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from conftest import run_lfcc, tiny_checkpoint
 from pipeline.errors import NonFiniteState
@@ -258,13 +259,16 @@ def test_lfcc_rollout_runs_dlf_weights_like_the_model_they_came_from(tmp_path):
                  emitters=[Emitter("disc", 0.06, [0.3, 0.6, 0.0], [0, -1, 0], 1.0, rate=25.0)])
     spec.save(tmp_path / "scene.json")
     r = run_lfcc("rollout", f"rollout.checkpoint=dlf:{tmp_path / 'weights.pt'}",
-                 f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true", "rollout.render_every=2", root=tmp_path / "out")
+                 f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true",
+                 "rollout.render_every=2", root=tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "out" / "rollouts" / "published-reference-weights" / "t"
     npz = np.load(out / "rollout.npz")
     for f in Rollout(net, spec, "cpu").frames():
         assert np.allclose(npz["positions"][f.index, f.ids], f.pos, atol=1e-6)
-    assert len(list((out / "png").glob("*.png"))) == 3 and (out / "rollout.gif").stat().st_size > 0
+    assert sorted(p.name for p in (out / "png").glob("*.png")) == [f"frame_{k:05d}.png" for k in (0, 2, 4)]
+    with Image.open(out / "rollout.gif") as gif:
+        assert gif.n_frames == 3
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["emitted"] == 5 * 3 and summary["first_nonfinite"] is None  # layers at t = 0, 0.04, 0.08
     assert "| emitted, removed | 15, 0 |" in r.stdout
