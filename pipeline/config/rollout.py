@@ -73,6 +73,7 @@ class RolloutConfig:
     npz_layout: str = "run"  # run (one file, particles by id) | frame (one file per frame)
     render: bool = False
     render_every: int = 1  # every k-th frame is drawn
+    viewer: bool = False  # viewer.html: the rollout in a browser (three.js inlined; nothing fetched)
     gif_fps: float = 25.0
     domain_box: Optional[list[list[float]]] = None  # [[x, y, z] low, [x, y, z] high]: particles outside removed
     max_speed: Optional[float] = None  # clamp (m/s), off by default

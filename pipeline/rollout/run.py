@@ -19,6 +19,7 @@ from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures, summarize
 from pipeline.rollout.render import Film, Renderer, view_bounds
 from pipeline.rollout.simulate import Frame, Guards, Rollout
+from pipeline.rollout.viewer import Viewer
 from pipeline.rollout.writer import Writer
 from pipeline.scenes.spec import SceneSpec, validate
 
@@ -76,6 +77,8 @@ def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
     film = (Film(Renderer(sim.domain.meshes(), view_bounds(spec), spec.particle_radius, title), out, rcfg.gif_fps)
             if out is not None and rcfg.render else None)
+    viewer = (Viewer(out / "viewer.html", title, sim.domain.meshes(), view_bounds(spec), spec.particle_radius,
+                     spec.fps, "learned") if out is not None and rcfg.viewer else None)
     kept, files, error = [], [], None
     start = time.perf_counter()
     with Writer() as writer, tqdm(total=steps + 1, desc=spec.scene_id, unit="frame", leave=False) as bar:
@@ -83,14 +86,14 @@ def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None
             for f in sim.frames(steps):
                 measures.add(f)
                 drawn = film if film and f.index % rcfg.render_every == 0 else None
-                if exporter or drawn:
-                    writer.submit(_write, own_copy(f), exporter, drawn)
+                if exporter or drawn or viewer:
+                    writer.submit(_write, own_copy(f), exporter, drawn, viewer)
                 if keep:
                     kept.append((f.ids, f.pos, f.vel))
                 bar.update(1)
         except NonFiniteState as err:
             error = err
-        for part in (exporter, film):
+        for part in (exporter, film, viewer):
             if part:
                 writer.submit(lambda p: files.extend(p.close()), part)
         writer.close()

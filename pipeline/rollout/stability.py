@@ -28,6 +28,7 @@ from pipeline.locks import output_folder
 from pipeline.paths import Paths, atomic_write_text
 from pipeline.groundtruth.jobs import simulate
 from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
+from pipeline.rollout import viewer
 from pipeline.rollout.render import Renderer, speed_scale, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
 from pipeline.rollout.run import guard_settings, load_scene, roll
@@ -233,7 +234,7 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
     label = scfg.name + ("-boundary_guard" if rcfg.boundary_guard else "")  # guard on and off kept side by side
     out = Paths.from_config(cfg.paths).rollouts / tm.label / label
     net = tm.net.to(device)
-    cases, pictures, side_s = [], [], {s: 0.0 for s in scfg.simulators}
+    cases, pictures, viewers, side_s = [], [], [], {s: 0.0 for s in scfg.simulators}
     kept, twins = {}, []  # the frames of the twin scenes, by (scene reference, simulator)
     twin_of = dict(map(tuple, scfg.twins))
     tags = {"lfcc.model": tm.label, "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": source,
@@ -243,7 +244,7 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
           output_folder(out, Paths.from_config(cfg.paths).rollouts, "suite folder") as new):
         names = case_names(scfg.scenes)
         for ref, name in tqdm(names.items(), desc=label, unit="scene"):
-            spec = specs[ref]
+            spec, sides = specs[ref], []
             for simulator in scfg.simulators:
                 t0 = time.perf_counter()
                 c, picture, frame_of = run_case(cfg, tm, net, device, ref, name, spec, simulator, thresholds, new)
@@ -253,6 +254,12 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
                 cases.append(c)
                 pictures += [picture] if picture else []
                 tr.log_metrics({f"{name}.{simulator}.pass": float(c["status"] == "pass")})
+                if rcfg.viewer and frame_of is not None:
+                    sides.append(viewer.side_of(tm.title if simulator == "learned" else "DFSPH ground truth",
+                                                frame_of, c["frames"], spec.fps))
+            if sides:  # the learned rollout and the ground truth side by side, where both ran
+                viewers.append(viewer.write(new / "viewer" / f"{name}.html", f"{label}: {name}", spec.domain().meshes(),
+                                            view_bounds(spec), spec.particle_radius, spec.fps, sides))
         for (ref, simulator), (frame_of, frames) in kept.items():
             twin = twin_of.get(ref)
             if twin is not None and (twin, simulator) in kept:
@@ -267,12 +274,12 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
                   "twins": twins}
         atomic_write_text(new / "stability.md", text)
         atomic_write_text(new / "stability.json", json.dumps(result, indent=1, allow_nan=True))
-        for f in [new / "stability.md", new / "stability.json", *pictures]:
+        for f in [new / "stability.md", new / "stability.json", *pictures, *viewers]:
             tr.log_artifact(f, scfg.name if f.suffix != ".png" else f"{scfg.name}/png")
         tr.log_metrics({f"{s}_wall_s": v for s, v in side_s.items()})
     print(text)
     print(f"wall time: {', '.join(f'{s} {v:.0f} s' for s, v in timing.items())}; written: {out}/stability.md, "
-          f"stability.json{', png/' if pictures else ''}")
+          f"stability.json{', png/' if pictures else ''}{', viewer/' if viewers else ''}")
     failed = [f"{c['scene']} ({c['simulator']})" for c in cases if c["status"] == "fail"]
     if failed:
         raise StageFailed(f"{len(failed)} of {len(cases)} cases failed: {', '.join(failed)} (see {out}/stability.md)")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -260,7 +261,7 @@ def test_lfcc_rollout_runs_dlf_weights_like_the_model_they_came_from(tmp_path):
     spec.save(tmp_path / "scene.json")
     r = run_lfcc("rollout", f"rollout.checkpoint=dlf:{tmp_path / 'weights.pt'}",
                  f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true",
-                 "rollout.render_every=2", root=tmp_path / "out")
+                 "rollout.render_every=2", "rollout.viewer=true", root=tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "out" / "rollouts" / "published-reference-weights" / "t"
     npz = np.load(out / "rollout.npz")
@@ -269,6 +270,8 @@ def test_lfcc_rollout_runs_dlf_weights_like_the_model_they_came_from(tmp_path):
     assert sorted(p.name for p in (out / "png").glob("*.png")) == [f"frame_{k:05d}.png" for k in (0, 2, 4)]
     with Image.open(out / "rollout.gif") as gif:
         assert gif.n_frames == 3
+    data = re.search(r'id="data">(.*?)</script>', (out / "viewer.html").read_text(), re.S).group(1)
+    assert json.loads(data)["frames"] == list(range(6))  # every frame, not only those drawn
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["emitted"] == 5 * 3 and summary["first_nonfinite"] is None  # layers at t = 0, 0.04, 0.08
     assert "| emitted, removed | 15, 0 |" in r.stdout
