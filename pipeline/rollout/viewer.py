@@ -51,7 +51,8 @@ class Side:
 def page(title: str, meshes, bounds, radius: float, fps: float, sides: list[Side]) -> str:
     """The viewer's HTML: meshes[0] the container, meshes[1:] the obstacles (`Domain.meshes`)."""
     low, high = (np.asarray(b, np.float64) for b in bounds)
-    indices = sorted({f.index for s in sides for f in s.frames})
+    times = {f.index: f.time for s in sides for f in s.frames}
+    indices = sorted(times)
     size = 7 * sum(len(f.ids) for s in sides for f in s.frames)
     every = max(1, math.ceil(size / MAX_EMBED_BYTES))
     kept = indices[::every]
@@ -60,7 +61,7 @@ def page(title: str, meshes, bounds, radius: float, fps: float, sides: list[Side
     points = [sample_surface(v, f, radius, seed=0)[0] for v, f in meshes[1:]]
     data = {"title": title, "low": low.tolist(), "high": high.tolist(), "radius": radius, "every": every,
             "fps": fps / every, "frames": kept, "speed_max": speed_max, "lut": _b64(colormap()),
-            "times": [next(f.time for s in sides for f in s.frames if f.index == k) for k in kept],
+            "times": [times[k] for k in kept],
             "container_edges": _b64(sharp_edges(*meshes[0]).astype(np.float32)),
             "obstacle_edges": _b64(np.concatenate(obstacle_edges or [np.zeros((0, 2, 3))]).astype(np.float32)),
             "obstacle_points": _b64(np.concatenate(points or [np.zeros((0, 3))]).astype(np.float32)),
