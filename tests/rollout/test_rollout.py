@@ -285,7 +285,7 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
         tmp_path / "jet.json")
     r = run_lfcc("rollout", "+suite=smoke", f"rollout.checkpoint=dlf:{tmp_path / 'lift.pt'}",
                  f"rollout.suite.scenes=[{tmp_path / 'drop.json'},{tmp_path / 'jet.json'}]", "rollout.suite.at_rest=[]",
-                 "rollout.suite.twins=[]",
+                 "rollout.suite.twins=[]", "rollout.viewer=true",
                  "rollout.suite.max_frames=15", root=tmp_path / "out")
     assert r.returncode == 1, r.stderr[-3000:]
     assert "cases failed" in r.stderr and "drop (learned)" in r.stderr
@@ -302,6 +302,12 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
     pictures = [p.name for p in (tmp_path / "out" / "rollouts" / "published-reference-weights" / "smoke" / "png")
                 .glob("*.png")]
     assert "drop-learned.png" in pictures and "drop-groundtruth.png" not in pictures
+    suite = tmp_path / "out" / "rollouts" / "published-reference-weights" / "smoke"
+    learned = "published reference weights"  # the suite's viewers: both sides where both ran
+    for name, sides in (("drop", [learned, "DFSPH ground truth"]), ("jet", [learned])):
+        data = json.loads(re.search(r'id="data">(.*?)</script>', (suite / "viewer" / f"{name}.html").read_text(),
+                                    re.S).group(1))
+        assert [s["name"] for s in data["sides"]] == sides and data["frames"] == list(range(16))
 
 
 def test_a_moved_scene_is_compared_with_its_twin_frame_by_frame():
