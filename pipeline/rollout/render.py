@@ -4,8 +4,9 @@ A picture is two orthographic views side by side, the side (x right, y up, seen 
 (x right, z down, seen from +y). Particles are splatted as shaded discs of their radius through a depth
 buffer and coloured by speed on a scale from the data (`speed_scale`); the container's sharp edges are
 drawn behind the fluid, every obstacle's surface samples take part in the depth test as dim points (fluid
-behind an obstacle is hidden by it) and its sharp edges are drawn on top. A frame costs a few
-milliseconds: the matplotlib 3D scatter this replaced cost more than the learned step it showed.
+behind an obstacle is hidden by it) and its sharp edges are drawn on top. A frame of 525 particles,
+drawn and written, costs 37 ms CPU against 276 ms for the matplotlib 3D scatter it replaced
+(docs/performance.md).
 """
 from __future__ import annotations
 
