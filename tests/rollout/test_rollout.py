@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import json
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from conftest import run_lfcc, tiny_checkpoint
 from pipeline.errors import NonFiniteState
@@ -258,13 +260,18 @@ def test_lfcc_rollout_runs_dlf_weights_like_the_model_they_came_from(tmp_path):
                  emitters=[Emitter("disc", 0.06, [0.3, 0.6, 0.0], [0, -1, 0], 1.0, rate=25.0)])
     spec.save(tmp_path / "scene.json")
     r = run_lfcc("rollout", f"rollout.checkpoint=dlf:{tmp_path / 'weights.pt'}",
-                 f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true", "rollout.render_every=2", root=tmp_path / "out")
+                 f"rollout.scene={tmp_path / 'scene.json'}", "rollout.export=[npz]", "rollout.render=true",
+                 "rollout.render_every=2", "rollout.viewer=true", root=tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "out" / "rollouts" / "published-reference-weights" / "t"
     npz = np.load(out / "rollout.npz")
     for f in Rollout(net, spec, "cpu").frames():
         assert np.allclose(npz["positions"][f.index, f.ids], f.pos, atol=1e-6)
-    assert len(list((out / "png").glob("*.png"))) == 3 and (out / "rollout.gif").stat().st_size > 0
+    assert sorted(p.name for p in (out / "png").glob("*.png")) == [f"frame_{k:05d}.png" for k in (0, 2, 4)]
+    with Image.open(out / "rollout.gif") as gif:
+        assert gif.n_frames == 3
+    data = re.search(r'id="data">(.*?)</script>', (out / "viewer.html").read_text(), re.S).group(1)
+    assert json.loads(data)["frames"] == list(range(6))  # every frame, not only those drawn
     summary = json.loads((out / "summary.json").read_text())["summary"]
     assert summary["emitted"] == 5 * 3 and summary["first_nonfinite"] is None  # layers at t = 0, 0.04, 0.08
     assert "| emitted, removed | 15, 0 |" in r.stdout
@@ -278,7 +285,7 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
         tmp_path / "jet.json")
     r = run_lfcc("rollout", "+suite=smoke", f"rollout.checkpoint=dlf:{tmp_path / 'lift.pt'}",
                  f"rollout.suite.scenes=[{tmp_path / 'drop.json'},{tmp_path / 'jet.json'}]", "rollout.suite.at_rest=[]",
-                 "rollout.suite.twins=[]",
+                 "rollout.suite.twins=[]", "rollout.viewer=true",
                  "rollout.suite.max_frames=15", root=tmp_path / "out")
     assert r.returncode == 1, r.stderr[-3000:]
     assert "cases failed" in r.stderr and "drop (learned)" in r.stderr
@@ -295,6 +302,12 @@ def test_stability_suite_passes_the_ground_truth_and_fails_a_model_built_to_fail
     pictures = [p.name for p in (tmp_path / "out" / "rollouts" / "published-reference-weights" / "smoke" / "png")
                 .glob("*.png")]
     assert "drop-learned.png" in pictures and "drop-groundtruth.png" not in pictures
+    suite = tmp_path / "out" / "rollouts" / "published-reference-weights" / "smoke"
+    learned = "published reference weights"  # the suite's viewers: both sides where both ran
+    for name, sides in (("drop", [learned, "DFSPH ground truth"]), ("jet", [learned])):
+        data = json.loads(re.search(r'id="data">(.*?)</script>', (suite / "viewer" / f"{name}.html").read_text(),
+                                    re.S).group(1))
+        assert [s["name"] for s in data["sides"]] == sides and data["frames"] == list(range(16))
 
 
 def test_a_moved_scene_is_compared_with_its_twin_frame_by_frame():
