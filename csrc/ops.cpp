@@ -48,6 +48,12 @@ TORCH_LIBRARY(lfcc, m) {
         "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits, bool[3] output_mask, "
         "Tensor? tap_splits=None, Tensor? tap_weight=None, Tensor? tap_neighbor=None) -> "
         "(Tensor grad_filters, Tensor grad_inp_features, Tensor grad_corner_weight)");
+  m.def("cconv_apply_antisymmetric(Tensor filters, Tensor inp_features, Tensor out_features, Tensor corner_index, "
+        "Tensor corner_weight, Tensor neighbors_index, Tensor neighbors_row_splits) -> Tensor");
+  m.def("cconv_apply_antisymmetric_backward(Tensor grad_out, Tensor filters, Tensor inp_features, "
+        "Tensor out_features, Tensor corner_index, Tensor corner_weight, Tensor neighbors_index, "
+        "Tensor neighbors_row_splits, bool[4] output_mask) -> (Tensor grad_filters, Tensor grad_inp_features, "
+        "Tensor grad_out_features, Tensor grad_corner_weight)");
   m.def("cconv_tap_order(Tensor corner_index, Tensor corner_weight, Tensor neighbors_index, "
         "Tensor neighbors_row_splits, int taps) -> (Tensor tap_splits, Tensor tap_weight, Tensor tap_neighbor)");
   m.def("panel_mm(Tensor a, Tensor b, Tensor? c=None, bool avx512=True) -> Tensor");  // cconv/panel_gemm.h

@@ -7,6 +7,7 @@
 #include <ATen/Parallel.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cstring>
 #include <tuple>
@@ -121,6 +122,19 @@ void apply_forward_features_first(const ApplyInputs& in, at::Tensor& out);
 template <typename T>
 void apply_backward_features_first(const ApplyInputs& in, const at::Tensor& gout, bool need_w, bool need_f,
                                    bool need_cw, at::Tensor& gW, at::Tensor& gF, at::Tensor& gCW);
+
+// cconv_apply_cpu.cpp: the kernels of lfcc::cconv_apply and its backward (also what the antisymmetric
+// apply, apply_antisymmetric_cpu.cpp, runs its two terms on).
+at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
+                           const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
+                           const at::Tensor& neighbors_row_splits, bool bf16,
+                           const c10::optional<at::Tensor>& tap_splits, const c10::optional<at::Tensor>& tap_weight,
+                           const c10::optional<at::Tensor>& tap_neighbor);
+std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
+    const at::Tensor& grad_out, const at::Tensor& filters, const at::Tensor& inp_features,
+    const at::Tensor& corner_index, const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
+    const at::Tensor& neighbors_row_splits, std::array<bool, 3> output_mask, const c10::optional<at::Tensor>& tap_splits,
+    const c10::optional<at::Tensor>& tap_weight, const c10::optional<at::Tensor>& tap_neighbor);
 
 // cconv_tap_order_cpu.cpp: the kernel of lfcc::cconv_tap_order (registered in cconv_apply_cpu.cpp).
 std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_tap_order_cpu(const at::Tensor& corner_index,

@@ -39,6 +39,19 @@
 //   trusted as corner_index's are: make them with cconv_tap_order from the same corner weights.
 // lfcc::cconv_apply_backward(grad_out, <the same inputs but bf16>, output_mask[3], <the tap order>)
 //   -> grad_filters, grad_inp_features, grad_corner_weight (undefined where not asked).
+// lfcc::cconv_apply_antisymmetric(filters, inp_features [Nin,Cin], out_features [Nq,Cin], corner_index,
+//     corner_weight, neighbors_index, neighbors_row_splits) -> out [Nq, Cout]
+//   The momentum-conserving convolution of DMCF (Prantzos & Thuerey 2022), on the geometry above:
+//   out[q] = sum_{p in row q} sum_c coef[p, c] * A[tap[p, c]]^T (f[nbr[p]] + h[q]),
+//   A = (W - W mirrored in kz, ky and kx) / 2, h = out_features (the query points' own features).
+//   With an odd mapping (all three are) and a grid symmetric about the centre, -d lands on the mirrored
+//   grid coordinate, so the mirrored filter is W(-d) and A(-d) = -A(d): where inputs and queries are the
+//   same points, h = f, the neighbour lists symmetric and a(d) = a(-d) (one scalar extent, no
+//   normalisation), pair (q, j) adds -(what pair (j, q) adds), and the sum over q of out[q] is zero to
+//   rounding. The op does not check those conditions (pipeline/ops/cconv.py refuses the options that break
+//   them). Float32 and float64; no bf16 form and no tap order.
+// lfcc::cconv_apply_antisymmetric_backward(grad_out, <the same inputs>, output_mask[4])
+//   -> grad_filters, grad_inp_features, grad_out_features, grad_corner_weight (undefined where not asked).
 // lfcc::cconv_tap_order(corner_index [P, C] int32, corner_weight [P, C] float32, neighbors_index,
 //     neighbors_row_splits, taps = kz*ky*kx)
 //   -> tap_splits [Nq, taps+1] int32, tap_weight [P*C] float32, tap_neighbor [P*C] int32: row q's entries

@@ -87,6 +87,8 @@ void widen_three_channels(ApplyInputs& in) {
   in.cin = 4;
 }
 
+}  // namespace
+
 at::Tensor cconv_apply_cpu(const at::Tensor& filters, const at::Tensor& inp_features, const at::Tensor& corner_index,
                            const at::Tensor& corner_weight, const at::Tensor& neighbors_index,
                            const at::Tensor& neighbors_row_splits, bool bf16,
@@ -131,7 +133,6 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> cconv_apply_backward_cpu(
   return {gW, gF, gCW};
 }
 
-}  // namespace
 }  // namespace detail
 
 TORCH_LIBRARY_IMPL(lfcc, CPU, m) {

@@ -4,7 +4,8 @@ Names load on first use (PEP 562), so `pipeline.ops.options` (what a config may 
 """
 import importlib
 
-_HOME = {"ContinuousConv": "cconv", "cconv_apply": "cconv", "cconv_geometry": "cconv", "radius_search": "cconv",
+_HOME = {"ContinuousConv": "cconv", "cconv_apply": "cconv", "cconv_apply_antisymmetric": "cconv",
+         "cconv_geometry": "cconv", "radius_search": "cconv",
          "restrict_to_radii": "cconv", "with_tap_order": "cconv", "ConvOptions": "options", "Geometry": "geometry",
          "Neighbors": "geometry", "TapOrder": "geometry"}
 

@@ -19,7 +19,7 @@ from torch import nn
 
 from pipeline.ops import _ext, torch_impl
 from pipeline.ops.geometry import Geometry, Neighbors, TapOrder
-from pipeline.ops.options import ConvOptions
+from pipeline.ops.options import ConvOptions, check_antisymmetric
 
 _warned_devices: set[str] = set()
 PRECISIONS = ("fp32", "bf16")
@@ -249,6 +249,46 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
     return torch_impl.cconv_apply(filters, inp_features, geometry, bf16)
 
 
+def cconv_apply_antisymmetric(filters: torch.Tensor, inp_features: torch.Tensor, out_features: torch.Tensor,
+                              geometry: Geometry, options: ConvOptions, backend: str = "auto") -> torch.Tensor:
+    """The momentum-conserving convolution (DMCF, Prantzos & Thuerey 2022; csrc/cconv/cconv.h):
+    out[q] = sum over q's pairs and taps of weight * A[tap]^T (f[neighbour] + h[q]), A = (W - W mirrored) / 2.
+
+    Args:
+        filters: Tensor (kz, ky, kx, Cin, Cout); only its antisymmetric part A acts (and gets gradients).
+        inp_features: (N, Cin), the neighbours' f; out_features: (M, Cin), the query points' own h (the same
+            tensor as inp_features where inputs and queries are the same points).
+        geometry: cconv_geometry's, built with `options` and one scalar extent; options: checked here
+            (check_antisymmetric: no nearest taps, no normalisation).
+        backend: "auto", "compiled" or "torch".
+
+    Where inputs and queries are the same points and h = f, pair (q, j) adds minus what pair (j, q) adds, so
+    the outputs sum to zero over the points (to rounding). Float32 or float64; no bf16, no tap order.
+    Differentiable in the filters, both features and (through the geometry) the positions.
+    """
+    try:
+        check_antisymmetric(options)
+    except ValueError as err:
+        raise ValueError(f"cconv_apply_antisymmetric: {err}") from None
+    if filters.dim() != 5:
+        raise ValueError(f"filters must have shape [kz, ky, kx, Cin, Cout], got {list(filters.shape)}")
+    nq, cin = geometry.neighbors.row_splits.shape[0] - 1, filters.shape[3]
+    for name, x, rows in (("inp_features", inp_features, inp_features.shape[0]), ("out_features", out_features, nq)):
+        if x.dim() != 2 or tuple(x.shape) != (rows, cin):
+            raise ValueError(f"{name} must be [{rows}, {cin}] to match filters and geometry, got {list(x.shape)}")
+    _check_same("dtype", filters=filters, inp_features=inp_features, out_features=out_features,
+                corner_weight=geometry.corner_weight)
+    _check_same("device", filters=filters, inp_features=inp_features, out_features=out_features,
+                corner_weight=geometry.corner_weight)
+    nbr = geometry.neighbors
+    if _use_compiled(filters, backend):
+        return torch.ops.lfcc.cconv_apply_antisymmetric(filters, inp_features, out_features, geometry.corner_index,
+                                                        geometry.corner_weight, nbr.index, nbr.row_splits)
+    if nbr.index.numel() and int(nbr.index.max()) >= inp_features.shape[0]:
+        raise ValueError("geometry refers to more input points than inp_features has")
+    return torch_impl.cconv_apply_antisymmetric(filters, inp_features, out_features, geometry)
+
+
 class ContinuousConv(nn.Module):
     """Continuous convolution layer (paper eq. 7; Open3D ContinuousConv semantics):
     out[q] = sum over q's neighbours p of a(x_p, x_q) W(Lambda(x_p - x_q)) f[p] (+ bias).
@@ -263,8 +303,12 @@ class ContinuousConv(nn.Module):
         backend: "auto", "compiled" or "torch".
         init_scale: the kernel is initialised uniformly in [-init_scale, init_scale].
         precision: "fp32" or "bf16" (inference; see cconv_apply); an attribute, not part of the weights.
+        antisymmetric: the momentum-conserving kernel (cconv_apply_antisymmetric); forward then takes the query
+            points' features as out_features. It refuses a bias, bf16, nearest taps, normalisation and
+            per-point extents, under which the pairs would not cancel.
 
-    forward(inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
+    forward(inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None,
+            out_features=None):
         inp_features: Tensor of shape (N, Cin); inp_positions: (N, 3); out_positions: (M, 3), one float dtype.
         extents: a float or a Tensor of shape (M,); defaults to the constructor's extent.
         neighbors: Neighbors from radius_search (shares a search); geometry: a Geometry from cconv_geometry
@@ -279,22 +323,31 @@ class ContinuousConv(nn.Module):
                  mapping: str = ConvOptions.mapping, align_corners: bool = ConvOptions.align_corners,
                  window: str = ConvOptions.window, normalize: bool = ConvOptions.normalize, bias: bool = True,
                  ignore_query_points: bool = False, backend: str = "auto", init_scale: float = 0.05,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", antisymmetric: bool = False):
         super().__init__()
         self.precision = check_precision(precision)
         self.options = ConvOptions(kernel_size=tuple(kernel_size), interpolation=interpolation, mapping=mapping,
                                    align_corners=align_corners, window=window, normalize=normalize)
+        self.antisymmetric = antisymmetric
+        if antisymmetric:
+            _check_antisymmetric_layer(self.options, bias, precision)
         self.in_channels, self.out_channels = in_channels, out_channels
         self.extent, self.ignore_query_points, self.backend = extent, ignore_query_points, backend
         self.kernel = nn.Parameter(torch.empty(*self.options.kernel_size, in_channels, out_channels))
         self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
         nn.init.uniform_(self.kernel, -init_scale, init_scale)
 
-    def forward(self, inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None):
+    def forward(self, inp_features, inp_positions, out_positions, extents=None, neighbors=None, geometry=None,
+                out_features=None):
+        if self.antisymmetric and out_features is None:
+            raise ValueError("an antisymmetric ContinuousConv needs the query points' features: pass out_features=")
         if geometry is None:
             extents = self.extent if extents is None else extents
             if extents is None:
                 raise ValueError("ContinuousConv needs an extent: pass extents= or set extent in the constructor")
+            if self.antisymmetric and torch.as_tensor(extents).numel() != 1:
+                raise ValueError("extents: the antisymmetric convolution takes one scalar extent (a pair's two "
+                                 "directions must see the same filter), not one per output point")
             if neighbors is None:
                 e = _extents_tensor(extents, out_positions).detach()
                 radius = 0.5 * float(e.max()) if e.numel() else 1.0
@@ -302,10 +355,25 @@ class ContinuousConv(nn.Module):
                 if e.numel() > 1:
                     neighbors = restrict_to_radii(neighbors, 0.5 * e)
             geometry = cconv_geometry(inp_positions, out_positions, extents, neighbors, self.options, self.backend)
+        if self.antisymmetric:
+            return cconv_apply_antisymmetric(self.kernel, inp_features, out_features, geometry, self.options,
+                                             self.backend)
         out = cconv_apply(self.kernel, inp_features, geometry, self.backend, self.precision)
         return out if self.bias is None else out + self.bias
 
     def extra_repr(self) -> str:
         o = self.options
         return (f"{self.in_channels}, {self.out_channels}, kernel_size={o.kernel_size}, "
-                f"interpolation={o.interpolation}, mapping={o.mapping}, window={o.window}, normalize={o.normalize}")
+                f"interpolation={o.interpolation}, mapping={o.mapping}, window={o.window}, normalize={o.normalize}"
+                + (", antisymmetric=True" if self.antisymmetric else ""))
+
+
+def _check_antisymmetric_layer(options: ConvOptions, bias: bool, precision: str) -> None:
+    """A ValueError naming the layer option under which an antisymmetric layer's pairs would not cancel."""
+    check_antisymmetric(options)
+    if bias:
+        raise ValueError("bias=True is not supported by the antisymmetric convolution (a bias adds the same to "
+                         "every point, so the outputs would not sum to zero); pass bias=False")
+    if precision != "fp32":
+        raise ValueError(f"precision={precision!r} is not supported by the antisymmetric convolution: it runs "
+                         "in fp32 or fp64 (pass precision='fp32')")

@@ -34,3 +34,16 @@ class ConvOptions:
         for name, allowed in (("interpolation", INTERPOLATIONS), ("mapping", MAPPINGS), ("window", WINDOWS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; choose one of: {', '.join(allowed)}")
+
+
+def check_antisymmetric(options: ConvOptions) -> None:
+    """Whether the antisymmetric convolution's pairs cancel under these options (csrc/cconv/cconv.h); a
+    ValueError naming the option that breaks it. Every mapping is odd and both grids are symmetric, so what
+    is left are nearest taps (rounding half away from zero sends -d to the mirrored tap except at ties) and
+    normalisation (each row's own 1/psi scales pair (i, j) and pair (j, i) differently)."""
+    if options.interpolation == "nearest":
+        raise ValueError("interpolation='nearest' is not supported by the antisymmetric convolution (its ties do "
+                         "not round to the mirrored tap); use linear or linear_border")
+    if options.normalize:
+        raise ValueError("normalize=True is not supported by the antisymmetric convolution (each query's own "
+                         "normaliser breaks the cancellation of its pairs)")

@@ -159,6 +159,32 @@ def _apply_backward_fake(grad_out, filters, inp_features, corner_index, corner_w
     )
 
 
+def _check_out_features(filters, out_features, neighbors_row_splits) -> None:
+    nq = neighbors_row_splits.shape[0] - 1
+    torch._check(out_features.dim() == 2 and out_features.shape[0] == nq and out_features.shape[1] == filters.shape[3],
+                 lambda: f"out_features must be [Nq, Cin] = [{nq}, {filters.shape[3]}]")
+    torch._check(out_features.dtype == filters.dtype, lambda: "out_features must share the filters' dtype")
+
+
+@torch.library.register_fake("lfcc::cconv_apply_antisymmetric")
+def _apply_antisymmetric_fake(filters, inp_features, out_features, corner_index, corner_weight, neighbors_index,
+                              neighbors_row_splits):
+    _check_apply_inputs(filters, inp_features, corner_index, corner_weight, neighbors_index, neighbors_row_splits)
+    _check_out_features(filters, out_features, neighbors_row_splits)
+    return filters.new_empty((neighbors_row_splits.shape[0] - 1, filters.shape[4]))
+
+
+@torch.library.register_fake("lfcc::cconv_apply_antisymmetric_backward")
+def _apply_antisymmetric_backward_fake(grad_out, filters, inp_features, out_features, corner_index, corner_weight,
+                                       neighbors_index, neighbors_row_splits, output_mask):
+    _apply_antisymmetric_fake(filters, inp_features, out_features, corner_index, corner_weight, neighbors_index,
+                              neighbors_row_splits)
+    torch._check(grad_out.dim() == 2 and grad_out.shape[0] == neighbors_row_splits.shape[0] - 1
+                 and grad_out.shape[1] == filters.shape[4], lambda: "grad_out must be [Nq, Cout]")
+    return tuple(torch.empty_like(t) if need else None
+                 for t, need in zip((filters, inp_features, out_features, corner_weight), output_mask))
+
+
 @torch.library.register_fake("lfcc::panel_mm")
 def _panel_mm_fake(a, b, c=None, avx512=True):
     torch._check(a.dim() == 2 and b.dim() == 2 and a.shape[1] == b.shape[0], lambda: "panel_mm takes a [M, K], b [K, N]")
@@ -221,3 +247,22 @@ def _apply_backward(ctx, grad_out):
 
 
 torch.library.register_autograd("lfcc::cconv_apply", _apply_backward, setup_context=_apply_setup)
+
+
+def _apply_antisymmetric_setup(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)
+
+
+def _apply_antisymmetric_backward(ctx, grad_out):
+    filters, feats, out_feats, cidx, cw, nbr, rs = ctx.saved_tensors
+    need = ctx.needs_input_grad
+    mask = [bool(need[0]), bool(need[1]), bool(need[2]), bool(need[4])]
+    if not any(mask):
+        return (None,) * 7
+    g_w, g_f, g_h, g_cw = lib.cconv_apply_antisymmetric_backward(grad_out.contiguous(), filters, feats, out_feats,
+                                                                 cidx, cw, nbr, rs, mask)
+    return g_w, g_f, g_h, None, g_cw, None, None
+
+
+torch.library.register_autograd("lfcc::cconv_apply_antisymmetric", _apply_antisymmetric_backward,
+                                setup_context=_apply_antisymmetric_setup)

@@ -183,3 +183,13 @@ def cconv_apply(filters: torch.Tensor, inp_features: torch.Tensor, geometry: Geo
         patch = patch.view(r1 - r0, taps * cin)
         outs.append((patch.bfloat16() @ W.bfloat16()).to(W.dtype) if bf16 else patch @ W)
     return torch.cat(outs) if outs else filters.new_zeros(0, cout)
+
+
+def cconv_apply_antisymmetric(filters: torch.Tensor, inp_features: torch.Tensor, out_features: torch.Tensor,
+                              geometry: Geometry) -> torch.Tensor:
+    """lfcc::cconv_apply_antisymmetric (csrc/cconv/cconv.h): two applies of A = (W - W mirrored) / 2, the second
+    reading each row's own query features in place of its neighbours'."""
+    A = 0.5 * (filters - filters.flip(0, 1, 2))
+    nbr = geometry.neighbors
+    own = geometry._replace(neighbors=nbr._replace(index=nbr.rows), tap_order=None)
+    return cconv_apply(A, inp_features, geometry) + cconv_apply(A, out_features, own)

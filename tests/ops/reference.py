@@ -107,6 +107,21 @@ def taps(u, K, interpolation):
     return corners
 
 
+def window(d, e, options: ConvOptions):
+    """a(d): poly6 on |d|^2 / (e/2)^2 (zero outside), or 1."""
+    if options.window != "poly6":
+        return torch.ones((), dtype=d.dtype)
+    r2 = d[0] * d[0] + (d[1] * d[1] + d[2] * d[2])
+    return torch.clamp(1 - r2 / ((e / 2) * (e / 2)), min=0) ** 3
+
+
+def pair_taps(d, e, K, options: ConvOptions):
+    """[(ix, iy, iz), weight] of the filter taps relative position d reaches (mapping, grid, interpolation)."""
+    qc = map_point(list(2 * d / e), options.mapping)
+    u = [grid_coordinate(c, k, options.align_corners) for c, k in zip(qc, K)]
+    return taps(u, K, options.interpolation)
+
+
 def continuous_conv(filters, inp_features, inp_positions, out_positions, extents, neighbors, options: ConvOptions):
     """out[q] = 1/psi sum_i a_i sum_taps w W[iz, iy, ix]^T f_i; neighbors: a list of index lists."""
     kz, ky, kx, _, cout = filters.shape
@@ -119,16 +134,36 @@ def continuous_conv(filters, inp_features, inp_positions, out_positions, extents
         psi = 0.0
         for i in nbrs:
             d = inp_positions[i] - out_positions[q]
-            a = torch.ones((), dtype=d.dtype)
-            if options.window == "poly6":
-                r2 = d[0] * d[0] + (d[1] * d[1] + d[2] * d[2])
-                a = torch.clamp(1 - r2 / ((e / 2) * (e / 2)), min=0) ** 3
+            a = window(d, e, options)
             psi = psi + a
-            qc = map_point(list(2 * d / e), options.mapping)
-            u = [grid_coordinate(c, k, options.align_corners) for c, k in zip(qc, K)]
-            for (ix, iy, iz), w in taps(u, K, options.interpolation):
+            for (ix, iy, iz), w in pair_taps(d, e, K, options):
                 total = total + a * w * (inp_features[i] @ filters[iz, iy, ix])
         if options.normalize and _value(psi) != 0:
             total = total / psi
+        rows.append(total)
+    return torch.stack(rows) if rows else filters.new_zeros(0, cout)
+
+
+def filter_at(filters, d, e, options: ConvOptions):
+    """W(d): the [Cin, Cout] filter interpolated at relative position d."""
+    kz, ky, kx, cin, cout = filters.shape
+    total = torch.zeros(cin, cout, dtype=filters.dtype)
+    for (ix, iy, iz), w in pair_taps(d, e, (kx, ky, kz), options):
+        total = total + w * filters[iz, iy, ix]
+    return total
+
+
+def antisymmetric_conv(filters, inp_features, out_features, inp_positions, out_positions, extent, neighbors,
+                       options: ConvOptions):
+    """out[q] = sum_i a_i A(d_i)^T (f_i + h_q) with A(d) = (W(d) - W(-d)) / 2, W(-d) evaluated at -d (no
+    mirrored filter): DMCF's momentum-conserving convolution, one scalar extent."""
+    cout = filters.shape[4]
+    rows = []
+    for q, nbrs in enumerate(neighbors):
+        total = torch.zeros(cout, dtype=filters.dtype)
+        for i in nbrs:
+            d = inp_positions[i] - out_positions[q]
+            A = (filter_at(filters, d, extent, options) - filter_at(filters, -d, extent, options)) / 2
+            total = total + window(d, extent, options) * ((inp_features[i] + out_features[q]) @ A)
         rows.append(total)
     return torch.stack(rows) if rows else filters.new_zeros(0, cout)
