@@ -82,11 +82,16 @@ class StepGeometry:
     boundary: Geometry | ChunkedGeometry  # boundary -> fluid
 
 
-def convolve(layer, feats, inp, out, geometry: Geometry | ChunkedGeometry) -> torch.Tensor:
-    """layer(feats, inp, out, geometry=...), chunk by chunk of output points for a ChunkedGeometry."""
+def convolve(layer, feats, inp, out, geometry: Geometry | ChunkedGeometry, out_feats=None) -> torch.Tensor:
+    """layer(feats, inp, out, geometry=...), chunk by chunk of output points for a ChunkedGeometry; out_feats,
+    the output points' own features, for an antisymmetric layer (its out_features=)."""
+    def own(s, e):
+        return {} if out_feats is None else {"out_features": out_feats[s:e]}
+
     if not isinstance(geometry, ChunkedGeometry):
-        return layer(feats, inp, out, geometry=geometry)
-    return torch.cat([layer(feats[used], inp[used], out[s:e], geometry=g) for s, e, used, g in geometry.chunks()])
+        return layer(feats, inp, out, geometry=geometry, **own(0, out.shape[0]))
+    return torch.cat([layer(feats[used], inp[used], out[s:e], geometry=g, **own(s, e))
+                      for s, e, used, g in geometry.chunks()])
 
 
 def xavier_linear(cin: int, cout: int) -> nn.Linear:
@@ -116,7 +121,17 @@ class CConvNet(nn.Module):
         self.dense0_fluid = xavier_linear(fluid_in, c0)
         self.conv1, self.dense1 = conv(3 * c0, c1), xavier_linear(3 * c0, c1)
         self.conv2, self.dense2 = conv(c1, c2), xavier_linear(c1, c2)
-        self.conv3, self.dense3 = conv(c2, c3), xavier_linear(c2, c3)
+        if config.conv == "antisymmetric":
+            if conv_factory is not None:
+                raise ValueError("model.conv=antisymmetric runs on lfcc's ContinuousConv; it takes no conv_factory")
+            # DMCF's last layer: the antisymmetric convolution alone. Its pair (i, j) adds minus what (j, i) adds,
+            # so the correction sums to zero over the fluid; a bias or the dense branch would add a term of each
+            # particle's own that nothing cancels, so neither is there. It runs fp32 under model.precision=bf16
+            # too, as the plain layer does on its features-first path (csrc/cconv/cconv.h).
+            self.conv3 = ContinuousConv(c2, c3, extent=config.extent, bias=False, backend=backend,
+                                        antisymmetric=True, **asdict(self.options))
+        else:
+            self.conv3, self.dense3 = conv(c2, c3), xavier_linear(c2, c3)
 
     def neighbor_search(self, pos: torch.Tensor, box: torch.Tensor) -> tuple[Neighbors, Neighbors]:
         """Fluid and boundary neighbours of every fluid particle within the filter radius."""
@@ -154,5 +169,7 @@ class CConvNet(nn.Module):
         if h2.shape == h1.shape:
             h2 = h2 + h1
         a2 = torch.relu(h2)
+        if self.config.conv == "antisymmetric":  # the query particles' own features are a2 too: h = f
+            return convolve(self.conv3, a2, pos, pos, g.fluid, out_feats=a2) / 128
         h3 = convolve(self.conv3, a2, pos, pos, g.fluid) + self.dense3(a2)
         return h3 / 128

@@ -99,9 +99,17 @@ RETRAIN = "training diverged: retrain with a lower train.lr"
 REFETCH = "the file is damaged: fetch the reference's weights again"
 
 
+def _conv_kind(weights: dict) -> str:
+    """model.conv of the network a state_dict is of: the antisymmetric last layer has no dense branch."""
+    return "cconv" if "dense3.weight" in weights else "antisymmetric"
+
+
 def load_weights(net: torch.nn.Module, weights: dict, path: Path, remedy: str = RETRAIN) -> None:
     """A checkpoint's (or reference file's) weights into net; CheckpointError if they do not fit it or are not
     finite, saying `remedy`."""
+    kind, wanted = _conv_kind(weights), getattr(getattr(net, "config", None), "conv", None)
+    if wanted is not None and kind != wanted:
+        raise CheckpointError(f"{path}: model.conv={wanted} cannot load the weights of a model.conv={kind} network")
     try:
         net.load_state_dict(weights)
     except (RuntimeError, TypeError, AttributeError) as err:
@@ -186,6 +194,17 @@ def resolve_checkpoint(cfg, ref: str | None) -> Path:
                           f"for the published reference weights)")
 
 
+def _check_conv_asked(cfg, net, path) -> None:
+    """model.conv=antisymmetric on the command line with a model of the paper's last layer: refused, since a
+    checkpoint runs as the network it was trained as (its stored config), which would silently not conserve.
+    (model.conv's default, cconv, asks nothing: an antisymmetric checkpoint runs as one.)"""
+    model = cfg.get("model") if cfg is not None else None
+    asked = model.get("conv", "cconv") if model is not None else "cconv"
+    if asked == "antisymmetric" and net.config.conv != asked:
+        raise CheckpointError(f"{path}: model.conv=antisymmetric, but this is a model.conv={net.config.conv} "
+                              f"network: train one with `lfcc train model.conv=antisymmetric` or leave model.conv out")
+
+
 def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
     """(the model, where it came from) for any model reference: null, a path, runs:/ID or dlf:FILE; run with
     cfg's model.precision and model.chunk_queries whatever the checkpoint stored."""
@@ -195,9 +214,12 @@ def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
         if not path.is_file():
             raise CheckpointError(f"{ref}: no such weights file (dlf: takes the path of DeepLagrangianFluids' "
                                   f"published state_dict, e.g. dlf:pretrained_model_weights.pt)")
-        return published_model(path, runtime), str(path)
+        model = published_model(path, runtime)
+        _check_conv_asked(cfg, model.net, path)
+        return model, str(path)
     path = resolve_checkpoint(cfg, None if ref is None else str(ref))
     model = trained_model(path, runtime)
+    _check_conv_asked(cfg, model.net, path)
     if path.parent == registry.MODELS_DIR:  # tables name a shipped model by its name, not its run's
         model.label = model.title = path.stem
     return model, str(path)

@@ -1,0 +1,90 @@
+"""model.conv=antisymmetric: the network's position correction of a closed fluid sums to zero (the plain
+network's does not), its config checks, and checkpoints of the other kind refused naming model.conv."""
+from dataclasses import asdict
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from pipeline.config import ModelConfig
+from pipeline.errors import ConfigError
+from pipeline.model.checkpoint import CheckpointError, load_model, load_weights
+from pipeline.model.factory import build_model
+from pipeline.model.registry import MODEL_FORMAT, MODEL_VERSION
+
+
+def fluid_block(n_side=8, dtype=torch.float32, seed=0):
+    """n_side^3 particles 2r apart, jittered, moving randomly: a closed fluid system with no walls."""
+    g = torch.Generator().manual_seed(seed)
+    axis = torch.arange(n_side, dtype=dtype) * 0.05
+    pos = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    pos = pos + 0.01 * torch.randn(pos.shape, generator=g, dtype=dtype)
+    vel = torch.randn(pos.shape, generator=g, dtype=dtype)
+    return pos, vel, pos.new_zeros(0, 3), pos.new_zeros(0, 3)
+
+
+def correction(conv: str, dtype=torch.float32, **model):
+    torch.manual_seed(1)
+    net = build_model(ModelConfig(conv=conv, **model)).to(dtype)
+    with torch.no_grad():
+        for p in net.parameters():  # larger than the initialisation, so the correction is far from rounding
+            p.uniform_(-0.5, 0.5)
+    return net(*fluid_block(dtype=dtype))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_correction_of_a_closed_fluid_sums_to_zero(dtype):
+    dx = correction("antisymmetric", dtype)
+    assert float(dx.abs().mean()) > 1e-3
+    eps = torch.finfo(dtype).eps
+    assert float(dx.sum(0).abs().max()) < 64 * eps * float(dx.abs().sum(0).max())
+    plain = correction("cconv", dtype)  # the paper's last layer does not conserve: the check above can fail
+    assert float(plain.sum(0).abs().max()) > 1e-2 * float(plain.abs().sum(0).max())
+
+
+def test_chunked_frame_is_the_whole_frame():
+    whole = correction("antisymmetric", torch.float64)
+    torch.testing.assert_close(correction("antisymmetric", torch.float64, chunk_queries=100), whole)
+
+
+def test_last_layer_has_no_bias_or_dense_branch_and_learns_through_positions():
+    net = build_model(ModelConfig(conv="antisymmetric"))
+    assert net.conv3.bias is None and not hasattr(net, "dense3")
+    pos, vel, box, normals = fluid_block(n_side=5)
+    pos.requires_grad_()
+    net(pos, vel, box, normals).square().sum().backward()
+    assert float(net.conv3.kernel.grad.abs().max()) > 0 and bool(torch.isfinite(pos.grad).all())
+
+
+@pytest.mark.parametrize("model, message", [
+    ({"conv": "dmcf"}, "model.conv='dmcf' is not allowed"),
+    ({"conv": "antisymmetric", "interpolation": "nearest"}, "model.conv=antisymmetric: model.interpolation='nearest'"),
+    ({"conv": "antisymmetric", "normalize": True}, "model.conv=antisymmetric: model.normalize=True"),
+    ({"conv": "antisymmetric", "name": "pcnn"}, "model.name=pcnn has none"),
+])
+def test_config_refuses_what_it_cannot_build(model, message):
+    with pytest.raises(ConfigError, match=message):
+        ModelConfig(**model)
+
+
+def model_file(tmp_path, conv: str):
+    config = ModelConfig(conv=conv)
+    state = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "iteration": 1,
+             "model": build_model(config).state_dict(),
+             "config": OmegaConf.to_yaml({"model": asdict(config), "tracking": {"run_name": conv}})}
+    path = tmp_path / f"{conv}.pt"
+    torch.save(state, path)
+    return path
+
+
+def test_a_checkpoint_of_the_other_kind_is_refused_naming_model_conv(tmp_path):
+    asked = OmegaConf.create({"model": {"conv": "antisymmetric"}})
+    with pytest.raises(CheckpointError, match="model.conv=antisymmetric, but this is a model.conv=cconv network"):
+        load_model(asked, str(model_file(tmp_path, "cconv")))
+    tm, _ = load_model(asked, str(model_file(tmp_path, "antisymmetric")))
+    assert tm.net.config.conv == "antisymmetric"
+    tm, _ = load_model(OmegaConf.create({"model": {}}), str(model_file(tmp_path, "antisymmetric")))
+    assert tm.net.config.conv == "antisymmetric"  # a checkpoint runs as what it was trained as
+    weights = torch.load(model_file(tmp_path, "cconv"), weights_only=True)["model"]
+    with pytest.raises(CheckpointError, match="model.conv=antisymmetric cannot load the weights of a model.conv=cconv"):
+        load_weights(build_model(ModelConfig(conv="antisymmetric")), weights, tmp_path / "x.pt")
