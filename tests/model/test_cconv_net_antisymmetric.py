@@ -29,7 +29,7 @@ def correction(conv: str, dtype=torch.float32, **model):
     with torch.no_grad():
         for p in net.parameters():  # larger than the initialisation, so the correction is far from rounding
             p.uniform_(-0.5, 0.5)
-    return net(*fluid_block(dtype=dtype))
+        return net(*fluid_block(dtype=dtype))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
