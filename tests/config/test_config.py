@@ -235,13 +235,31 @@ def test_rollout_has_its_own_device_key_defaulting_to_the_training_device():
 
 def test_a_stored_config_is_read_under_todays_key_names():
     """Checkpoints store their config: one written before a rename reads as if written today."""
-    from pipeline.config.renamed import RENAMED, current_names
+    from pipeline.config.renamed import ADDED, RENAMED, current_names
 
     today = flatten(OmegaConf.to_container(OmegaConf.structured(config.TrainStageConfig)))
     assert set(RENAMED.values()) <= set(today) and not set(RENAMED) & set(today)  # every entry maps old to today's
+    assert set(ADDED) <= set(today)
     stored = OmegaConf.to_yaml({"train": {"lr": 0.01, "validate_windows": 7}, "model": {"window": "none"}})
-    assert OmegaConf.create(current_names(stored)) == {"train": {"lr": 0.01, "validate_clips": 7},
-                                                      "model": {"window": "none"}}
-    assert current_names({"train": {"validate_windows": 7}}) == {"train": {"validate_clips": 7}}
-    written_today = OmegaConf.to_yaml({"train": {"validate_clips": 7}})
+    assert OmegaConf.create(current_names(stored)) == {
+        "train": {"lr": 0.01, "validate_clips": 7, "horizon": 2, "input_noise": 0.0},
+        "model": {"window": "none", "conv": "cconv"}}
+    assert current_names({"track": {"x": 1}}) == {"track": {"x": 1}}  # no group of ADDED's: nothing added
+    written_today = OmegaConf.to_yaml({"train": {"validate_clips": 7, "horizon": 3, "input_noise": 0.1},
+                                       "model": {"conv": "antisymmetric"}})
     assert current_names(written_today) is written_today
+
+
+def test_a_run_checkpointed_before_a_key_was_added_resumes_unchanged():
+    """A checkpoint older than model.conv / train.horizon / train.input_noise resumes under the defaults
+    without train.resume=changed: those defaults are how it ran."""
+    from pipeline.config.renamed import ADDED, current_names
+    from pipeline.train.loop import changed_keys
+
+    cfg = composed("train")
+    stored = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    for key in ADDED:
+        group, _, name = key.rpartition(".")
+        OmegaConf.select(stored, group).pop(name)
+    assert changed_keys(OmegaConf.to_yaml(stored), cfg)  # read raw, the added keys look changed
+    assert changed_keys(current_names(OmegaConf.to_yaml(stored)), cfg) == []
