@@ -152,3 +152,132 @@ def evaluated(tiny_data, tmp_path_factory):
     r = run_lfcc("eval", *common, "eval.timing_repeats=2", root=root)
     assert r.returncode == 0, r.stderr[-3000:]
     return root, store, r.stdout
+
+
+def composed(name: str, *overrides: str):
+    """The primary config `name` with overrides, composed as `lfcc <stage>` would (not yet validated)."""
+    from hydra import compose, initialize_config_dir
+
+    from pipeline import config
+    from pipeline.paths import CONF_DIR
+
+    config.register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+ESCAPE = "../../../../victim"  # from <tmp>/out/dataset/x.zarr/scenes/ up to <tmp>/victim
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A folder beside the output root that nothing may touch."""
+    v = tmp_path / "victim"
+    v.mkdir()
+    (v / "keep.txt").write_text("precious")
+    return v
+
+
+def assert_intact(victim: Path) -> None:
+    assert sorted(p.name for p in victim.iterdir()) == ["keep.txt"]
+    assert (victim / "keep.txt").read_text() == "precious"
+
+
+def demo_spec(**changes) -> dict:
+    """A sampled demo scene spec as a dict, with changes."""
+    import json
+
+    from pipeline.scenes import sampling
+
+    cfg = composed("data", "dataset=demo", "scene=demo", "scene.containers=[box]", "scene.bodies=[1,1]",
+                   "scene.scale=[0.3,0.3]")
+    sid, split, seed, visc = sampling.dataset_plan(cfg.dataset)[0]
+    d = json.loads(sampling.sample_scene(cfg.scene, sid, split, seed, 0.1, 50, visc).to_json())
+    return d | changes
+
+
+def preset(name: str) -> dict:
+    """A rollout preset as a dict, its mesh paths made absolute (as SceneSpec.load does)."""
+    import json
+
+    from pipeline.rollout.run import PRESETS
+
+    d = json.loads((PRESETS / f"{name}.json").read_text())
+    for o in d.get("obstacles", []):
+        o["mesh"] = str(PRESETS / o["mesh"])
+    return d
+
+
+def tiny_arrays(frames: int, n: int = 4, rng=None) -> dict:
+    """A scene's arrays: n particles at random in a unit box at rest, a 3-point boundary."""
+    import numpy as np
+
+    rng = np.random.default_rng(0) if rng is None else rng
+    pos = rng.uniform(-0.5, 0.5, (frames, n, 3)).astype(np.float32) + np.float32([0, 1, 0])
+    return {"positions": pos, "velocities": np.zeros_like(pos), "density": np.full((frames, n), 1000, np.float32),
+            "boundary_points": np.zeros((3, 3), np.float32), "boundary_normals": np.ones((3, 3), np.float32)}
+
+
+def tiny_store(path: Path, frames: int, scene_ids=("viscous-0",), split="test"):
+    """A store of tiny_arrays scenes written directly (no solver)."""
+    import numpy as np
+
+    from pipeline.store.zarr_store import Store
+
+    rng = np.random.default_rng(0)
+    store = Store(path).create("tiny", 1)
+    for sid in scene_ids:
+        store.write_scene(sid, split, tiny_arrays(frames, rng=rng),
+                          {"fps": 50, "gravity": [0, -9.81, 0], "spec": {"particle_radius": 0.025}}, 16)
+    return store
+
+
+def store_copy(store, dst: Path):
+    """A copy of store at dst (without its lock file)."""
+    import shutil
+
+    from pipeline.store.zarr_store import Store
+
+    shutil.copytree(store.path, dst, ignore=shutil.ignore_patterns(".lfcc.lock"))
+    return Store(dst)
+
+
+def train_args(store_path, *extra) -> list[str]:
+    """`lfcc train` on a store as the tiny run `default`, untracked."""
+    return ["train", f"dataset.store={store_path}", "dataset.name=tiny", "train.batch_size=1",
+            "train.shuffle_buffer=4", "train.validate_every=100", "tracking=off", *extra]
+
+
+HOLD = """import sys, time
+from pathlib import Path
+from pipeline import locks
+with locks.exclusive(Path(sys.argv[1]), "test", name=sys.argv[2]):
+    print("held", flush=True)
+    time.sleep(300)
+"""
+
+
+def hold_lock(folder: Path, name: str = ".lfcc.lock") -> subprocess.Popen:
+    """Another process holding folder's lock (the file `name` in it), as a running stage would."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), name], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def kill(proc: subprocess.Popen) -> None:
+    proc.kill()
+    proc.wait()
+
+
+@pytest.fixture
+def holder():
+    """hold_lock, the holders killed when the test ends."""
+    procs = []
+
+    def hold(folder: Path, name: str = ".lfcc.lock") -> subprocess.Popen:
+        procs.append(hold_lock(folder, name))
+        return procs[-1]
+
+    yield hold
+    for proc in procs:
+        kill(proc)
