@@ -1,19 +1,15 @@
 """`lfcc <stage> [hydra overrides]`: dispatch to one Hydra app per stage; no stage logic here."""
 from __future__ import annotations
 
-import errno
 import importlib
 import os
-import shutil
 import sys
 import traceback
 from dataclasses import dataclass
-from pathlib import Path
+from typing import NoReturn
 
-EXIT_USER = 1  # LfccError's: the stage ran and something of the user's stopped it (a failed scene, a full disk)
 EXIT_CONFIG = 2
 EXIT_INTERNAL = 70  # EX_SOFTWARE: a bug in lfcc, not a user's mistake
-DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass(frozen=True)
@@ -130,23 +126,14 @@ def _precheck(name: str, stage: Stage, overrides: list[str]):
 
 def _check_root(name: str, cfg) -> None:
     """Make the output root before Hydra makes its run folder in it: one clear line if it cannot be."""
-    from pipeline.errors import UserInputError
+    from pipeline.errors import LfccError
     from pipeline.paths import ensure_root
 
     try:
         ensure_root(cfg.paths.root)
-    except UserInputError as err:
+    except LfccError as err:
         print(f"lfcc {name}: {err}", file=sys.stderr)
         raise SystemExit(err.exit_code) from None
-
-
-def _disk_full(err: OSError, root) -> str:
-    """A full disk (or quota) is the user's to fix: where lfcc was writing and how much room is left there."""
-    where = Path(err.filename if err.filename else root).absolute()
-    existing = next(p for p in (where, *where.parents) if p.exists())
-    free = shutil.disk_usage(existing).free
-    return (f"no space left on the device writing {where} ({free / 2 ** 30:.2f} GiB free there): free some space, "
-            f"or set paths.root (LFCC_ROOT) to a larger disk, and rerun (finished work is kept)")
 
 
 def _run_task(name: str, stage: Stage, cfg):
@@ -172,15 +159,24 @@ def _run_task(name: str, stage: Stage, cfg):
     except KeyboardInterrupt:
         print(f"lfcc {name}: interrupted; finished work is kept, rerun the same command to resume", file=sys.stderr)
         raise SystemExit(130) from None
-    except Exception as err:  # noqa: BLE001 (a bug, not a user's mistake: say so in one line)
-        if os.environ.get("LFCC_DEBUG"):
-            traceback.print_exc()
-        if isinstance(err, OSError) and err.errno in DISK_FULL:
-            print(f"lfcc {name}: {_disk_full(err, cfg.paths.root)}", file=sys.stderr)
-            raise SystemExit(EXIT_USER) from None
-        print(f"lfcc {name}: internal error {type(err).__name__}: {err}\n(rerun with LFCC_DEBUG=1 for the "
-              f"traceback, and please report it)", file=sys.stderr)
-        raise SystemExit(EXIT_INTERNAL) from None
+    except Exception as err:  # noqa: BLE001 (a full disk, or a bug: say which in one line)
+        _exit_on_unexpected(name, err, cfg.paths.root)
+
+
+def _exit_on_unexpected(name: str, err: Exception, root) -> NoReturn:
+    """An error no lfcc code raised for the user: a full disk is still the user's to fix (exit 1, the path and
+    the free space); anything else is a bug (exit 70)."""
+    from pipeline.errors import DiskFull
+
+    if os.environ.get("LFCC_DEBUG"):
+        traceback.print_exception(err)
+    full = DiskFull.behind(err, root)
+    if full is not None:
+        print(f"lfcc {name}: {full}", file=sys.stderr)
+        raise SystemExit(full.exit_code) from None
+    print(f"lfcc {name}: internal error {type(err).__name__}: {err}\n(rerun with LFCC_DEBUG=1 for the "
+          f"traceback, and please report it)", file=sys.stderr)
+    raise SystemExit(EXIT_INTERNAL) from None
 
 
 def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
@@ -190,8 +186,9 @@ def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
     from pipeline.paths import CONF_DIR
 
     config.register()
-    if not _hydra_flags(args):
-        _check_root(name, _precheck(name, stage, args))
+    checked = None if _hydra_flags(args) else _precheck(name, stage, args)
+    if checked is not None:
+        _check_root(name, checked)
 
     @hydra.main(config_path=str(CONF_DIR), config_name=stage.config, version_base="1.3")
     def app(cfg):
@@ -199,7 +196,20 @@ def _run_hydra(name: str, stage: Stage, args: list[str]) -> None:
 
     flags, overrides = _split_hydra_args(args)
     sys.argv = [f"lfcc-{name}", *flags, *overrides, f"hydra.job.name={name}"]
-    app()
+    if checked is None:  # --help, --cfg, -m ...: Hydra reports its own errors
+        app()
+        return
+    saved = os.environ.get("HYDRA_FULL_ERROR")
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra's own errors (making its run folder) raised to us, not printed
+    try:
+        app()
+    except Exception as err:  # noqa: BLE001 (the stage's own are handled in _run_task)
+        _exit_on_unexpected(name, err, checked.paths.root)
+    finally:
+        if saved is None:
+            del os.environ["HYDRA_FULL_ERROR"]
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = saved
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from pipeline.errors import UserInputError
+from pipeline.errors import DiskFull, UserInputError
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 # what a name from data or config may be when it becomes one path component (a scene id, a run name, ...)
@@ -63,12 +63,15 @@ class Paths:
 
 
 def ensure_root(root: Path) -> None:
-    """Create the output root (if needed) and check it takes files: one clear error, before any work."""
+    """Create the output root (if needed) and check it takes files: one clear error (DiskFull for a full disk),
+    before any work."""
     root = Path(root).expanduser()
     try:
         root.mkdir(parents=True, exist_ok=True)
         tempfile.TemporaryFile(dir=root).close()
     except OSError as err:
+        if err.errno in DiskFull.ERRNOS:
+            raise DiskFull(root) from None
         what = ("is not a folder (it or a folder above it is a file)"
                 if isinstance(err, (FileExistsError, NotADirectoryError))
                 else f"cannot be created or written ({err.strerror or err})")

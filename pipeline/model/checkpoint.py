@@ -47,14 +47,19 @@ def save_checkpoint(path: Path, model, opt, sched, iteration: int, batches, cfg,
              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": batches.epoch,
              "taken": batches.taken, "torch_rng": torch.get_rng_state(), **(progress or {}),
              "config": OmegaConf.to_yaml(cfg, resolve=True)}
-    with atomic_file(path) as tmp:
-        torch.save(state, tmp)
+    _save(state, path)
 
 
 def save_weights(path: Path, model) -> None:
     """model.pt: the trained network's state_dict alone."""
-    with atomic_file(path) as tmp:
-        torch.save(model.state_dict(), tmp)
+    _save(model.state_dict(), path)
+
+
+def _save(obj, path: Path) -> None:
+    """torch.save through atomic_file into a Python file: on a full disk torch then raises the OSError (ENOSPC)
+    that lfcc reports as the user's, where given a path it raises a bare RuntimeError."""
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
+        torch.save(obj, f)
 
 
 def load_checkpoint(path: Path, model_file_ok: bool = False) -> dict:

@@ -157,3 +157,39 @@ def test_user_mistakes_give_one_line_and_no_traceback(evaluated, tmp_path):
         if r.returncode in (0, 70) or "Traceback" in r.stderr or not all(w in r.stderr for w in words):
             failures.append(f"{what}: exit {r.returncode}: {r.stderr[-600:]}")
     assert not failures, "\n".join(failures)
+
+
+def fail_on_a_full_disk(cfg):
+    """A stage whose writer (torch's, zarr's) raises its own error from the full disk's OSError."""
+    where = Path(cfg.paths.root) / "checkpoints" / "last.pt"
+    raise RuntimeError("the writer failed") from OSError(errno.ENOSPC, "No space left on device", str(where))
+
+
+def test_a_full_disk_behind_another_error_is_still_the_users(tmp_path, capsys):
+    cfg = composed("bench", f"paths.root={tmp_path}")
+    with pytest.raises(SystemExit) as exit_:
+        cli._run_task("bench", cli.Stage("bench", f"{__name__}:fail_on_a_full_disk", ""), cfg)
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 1 and len(err.splitlines()) == 1
+    assert err.startswith(f"lfcc bench: no space left on the device writing {tmp_path}/checkpoints/last.pt (")
+
+
+@pytest.mark.parametrize("full", ["the output root", "hydra's run folder"])
+def test_a_full_disk_before_the_stage_starts_is_the_users(tmp_path, monkeypatch, full):
+    """The output root made before any work, then Hydra making its run folder <root>/runs/<stage>/<time>/."""
+    root = tmp_path / "out"
+    mkdir = Path.mkdir
+    no_room_for = (lambda path: path == root) if full == "the output root" else (lambda path: "runs" in path.parts)
+
+    def no_room(self, *args, **kwargs):
+        if no_room_for(self):
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", no_room)
+    r = run_lfcc("scenes", "dataset=demo", "scene=demo", "tracking=off", root=root)
+    assert r.returncode == 1, r.stderr
+    line = f"lfcc scenes: no space left on the device writing {root}"
+    assert r.stderr.startswith(line) and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "GiB free there): free some space" in r.stderr and "internal" not in r.stderr
+    assert not (root / "scenes").exists()

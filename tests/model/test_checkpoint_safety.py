@@ -64,3 +64,18 @@ def test_reference_weights_holding_a_string_are_refused(tmp_path, dlf_weights):
     torch.save({**dlf_weights, "conv1.bias": "zeros"}, tmp_path / "text.pt")
     with pytest.raises(WeightsError, match=r"text.pt: not a DLF weights file: conv1.bias \(str\) is not a tensor"):
         checkpoint.published_model(tmp_path / "text.pt")
+
+
+def test_a_checkpoint_written_to_a_full_disk_raises_the_full_disks_error(tmp_path, monkeypatch):
+    """torch.save given a path reports a full disk as a bare RuntimeError; through a Python file it is the
+    OSError (ENOSPC) that lfcc reports as the user's. /dev/full answers every write with ENOSPC."""
+    import builtins
+    import errno
+
+    from pipeline.errors import DiskFull
+
+    monkeypatch.setattr(checkpoint, "open", lambda path, mode: builtins.open("/dev/full", mode), raising=False)
+    with pytest.raises(OSError) as err:
+        checkpoint.save_weights(tmp_path / "model.pt", CConvNet())
+    assert err.value.errno == errno.ENOSPC and DiskFull.behind(err.value, tmp_path) is not None
+    assert list(tmp_path.iterdir()) == []  # neither the file nor its temporary
