@@ -74,6 +74,9 @@ def hardware_note(evals: dict[str, dict]) -> str:
     return f"Our timings: {'; '.join(parts)}{mean} (median of repeats). Paper: NVIDIA RTX 2080Ti."
 
 
+FILES = ("table1.md", "table2.md", "table1.tex", "table2.tex")  # the files render returns
+
+
 def render(evals: dict[str, dict], dataset: str, split: str) -> dict[str, str]:
     """{file name: text}: table1/table2 as .md and .tex."""
     h1, r1 = table1(evals)

@@ -10,9 +10,13 @@ from pathlib import Path
 from pipeline import locks, tracking
 from pipeline.groundtruth import effect_costs
 from pipeline.errors import UserInputError
-from pipeline.paths import Paths, atomic_write_text, read_json
+from pipeline.paths import Paths, atomic_write_text, fresh_folder, read_json
 from pipeline.report import paper_tables, sweep
 
+
+def finished(found) -> list[Path]:
+    """The outputs of finished runs: none from the hidden `.<name>.new` folder of a run still writing, or killed."""
+    return sorted(p for p in found if not p.parent.name.startswith("."))
 
 
 def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
@@ -20,9 +24,9 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     rcfg = cfg.report
     paths = Paths.from_config(cfg.paths)
     dataset, evals = paper_tables.latest_evals(tracking.find_runs(cfg, "eval"), rcfg.dataset, rcfg.split)
-    sweeps = sorted(paths.reports.glob("*/points.json"))  # every sweep run so far
-    suites = sorted(paths.rollouts.glob("*/*/stability.md"))  # `lfcc rollout +suite=...`: <model>/<suite>/
-    estimates = sorted(paths.estimates.glob("*/*/table3.md"))  # `lfcc estimate`: <model>/<dataset>/
+    sweeps = finished(paths.reports.glob("*/points.json"))  # every sweep run so far
+    suites = finished(paths.rollouts.glob("*/*/stability.md"))  # `lfcc rollout +suite=...`: <model>/<suite>/
+    estimates = finished(paths.estimates.glob("*/*/table3.md"))  # `lfcc estimate`: <model>/<dataset>/
     missing = (f"no finished `lfcc eval` runs on {dataset or 'any data set'} ({rcfg.split} split) in "
                f"{tracking.tracking_uri(cfg.tracking, paths)}: evaluate a model first (`lfcc eval`), "
                f"or choose report.dataset=<name>-v<version>")
@@ -66,21 +70,35 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     return "\n".join(sections) + "\n", files, extra
 
 
+def measure_sweep(cfg, tr, reports: Path) -> None:
+    """The sweep measured into a fresh folder that replaces its last run's <reports>/<sweep>/ when it ends: a
+    killed or shorter rerun never leaves the last run's files beside its points."""
+    with fresh_folder(reports / cfg.report.sweep.name, reports) as out:
+        try:
+            sweep.run_sweep(cfg, tr, out)
+        except (ValueError, RuntimeError) as err:
+            raise UserInputError(f"sweep: {err}") from None
+
+
+def write(reports: Path, text: str, files: dict[str, str]) -> None:
+    """The tables, then report.md last; Table 1/2 of an earlier report removed when this one has none."""
+    for name in set(paper_tables.FILES) - set(files):
+        (reports / name).unlink(missing_ok=True)
+    for name, body in files.items():
+        atomic_write_text(reports / name, body + "\n")
+    atomic_write_text(reports / "report.md", text)
+
+
 def run(cfg) -> Path:
     paths = Paths.from_config(cfg.paths)
     with locks.exclusive(paths.reports, "reports folder"), tracking.stage_run(cfg, "report") as tr:
         if cfg.report.sweep:
-            try:
-                sweep.run_sweep(cfg, tr)
-            except (ValueError, RuntimeError) as err:
-                raise UserInputError(f"sweep: {err}") from None
+            measure_sweep(cfg, tr, paths.reports)
         try:
             text, files, extra = build(cfg)
         except LookupError as err:
             raise UserInputError(str(err)) from None
-        atomic_write_text(paths.reports / "report.md", text)
-        for name, body in files.items():
-            atomic_write_text(paths.reports / name, body + "\n")
+        write(paths.reports, text, files)
         for f in [paths.reports / "report.md", *(paths.reports / n for n in files), *extra]:
             tr.log_artifact(f, "report")
     print(text)

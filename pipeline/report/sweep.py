@@ -299,11 +299,12 @@ def sweep_scenes(cfg, store: Store) -> tuple[list[SceneSpec], dict]:
     return specs, {**asdict(SolverConfig()), **store.open_scene(scene_ids[0]).attrs["solver"]}
 
 
-def run_sweep(cfg, tr) -> Path:
-    """Measure every point; writes <reports>/<sweep name>/points.json (and effects.json, scaling.json)."""
+def run_sweep(cfg, tr, out: Path) -> Path:
+    """Measure every point; writes points.json (and effects.json, scaling.json) into out, the fresh folder that
+    becomes <reports>/<sweep name>/. What it simulates and the train/eval logs stay in the sweep's job folder,
+    <groundtruth>/<dataset>-<sweep name>/, where a rerun finds the finished runs."""
     sw = cfg.report.sweep
     paths = Paths.from_config(cfg.paths)
-    out = paths.reports / sw.name
     store = Store(cfg.dataset.store)
     specs, base = sweep_scenes(cfg, store)
     starts = {s.scene_id: stride_frames(s.num_frames, sw.init_stride) for s in specs}
@@ -322,7 +323,7 @@ def run_sweep(cfg, tr) -> Path:
     for label, solver in tqdm(settings.items(), desc="DFSPH settings", unit="setting"):
         points.append(dfsph_point(label, solver, specs, jobs, refs, starts, sw))
     for label, overrides in tqdm(sw.learned.items(), desc="learned models", unit="model"):
-        points.append(learned_point(cfg, label, list(overrides), shared, ref_store, out / "logs"))
+        points.append(learned_point(cfg, label, list(overrides), shared, ref_store, jobs / "logs"))
     for p in points:
         print(f"  {p['kind']:8s} {p['label']:28s} {p.get('status')}")
         if p.get("status") == "ok" and p.get("time_ms") is not None:
@@ -335,11 +336,11 @@ def run_sweep(cfg, tr) -> Path:
               "reference_store": str(ref_store.path), "machine": machine(), "points": points}
     atomic_write_text(out / "points.json", json.dumps(result, indent=1))
     if sw.effects:
-        rows = effect_costs.effect_costs(specs[0], base, out / "effects")
+        rows = effect_costs.effect_costs(specs[0], base, jobs / "effects")
         atomic_write_text(out / "effects.json", json.dumps({**machine(), "scene": specs[0].scene_id, "rows": rows},
                                                            indent=1))
     if sw.scaling:
-        atomic_write_text(out / "scaling.json", json.dumps(scaling.measure(sw.scaling, base, specs[0], out / "scaling"),
+        atomic_write_text(out / "scaling.json", json.dumps(scaling.measure(sw.scaling, base, specs[0], jobs / "scaling"),
                                                            indent=1))
     return out
 

@@ -18,7 +18,7 @@ def test_a_misspelt_sweep_override_is_refused_before_the_first_simulation(tmp_pa
                    f"dataset.store={store.path}", f"paths.root={tmp_path / 'out'}")
     with pytest.raises(ConfigError, match=r"report.sweep.learned.bad=\['train.iteratons=5'\]: `lfcc train` refuses "
                                           r"it: .*iteratons"):
-        sweep.run_sweep(cfg, None)
+        sweep.run_sweep(cfg, None, tmp_path / "new")
 
 
 def test_a_truncated_points_file_is_named_with_how_to_rebuild_it(tmp_path):
@@ -38,3 +38,53 @@ def test_report_refuses_a_folder_another_run_writes(tmp_path, holder):
     proc = holder(root / "reports", ".lfcc.lock")
     with pytest.raises(InUseError, match=f"reports folder .*reports is in use by pid {proc.pid}"):
         stage.run(composed("report", f"paths.root={root}", "tracking=off"))
+
+
+def test_a_killed_or_shorter_sweep_rerun_never_leaves_the_last_runs_files_beside_its_points(tmp_path, monkeypatch):
+    from pipeline.report import stage, sweep
+
+    reports = tmp_path / "out" / "reports"
+    last = reports / "smoke"
+    last.mkdir(parents=True)
+    for name in ("points.json", "scaling.json", "scaling.png"):  # a last run that measured the scaling too
+        (last / name).write_text("last run")
+
+    def killed(cfg, tr, out):
+        (out / "points.json").write_text("killed run")
+        raise KeyboardInterrupt
+
+    def shorter(cfg, tr, out):
+        assert list(out.iterdir()) == []
+        (out / "points.json").write_text("this run")
+
+    monkeypatch.setattr(sweep, "render", lambda out: {"accuracy_cost.md": (out / "points.json").read_text()})
+    cfg = composed("report", "+sweep=smoke", f"paths.root={tmp_path / 'out'}", "tracking=off")
+    monkeypatch.setattr(sweep, "run_sweep", killed)
+    with pytest.raises(KeyboardInterrupt):
+        stage.run(cfg)
+    assert sorted(p.name for p in last.iterdir()) == ["points.json", "scaling.json", "scaling.png"]
+    assert (last / "points.json").read_text() == "last run"
+    assert sorted(p.name for p in reports.iterdir()) == [".lfcc.lock", "smoke"]
+    (reports / ".smoke.new").mkdir()  # a run killed by SIGKILL leaves its fresh folder: never reported
+    (reports / ".smoke.new" / "points.json").write_text("killed run")
+    stage.run(composed("report", f"paths.root={tmp_path / 'out'}", "tracking=off"))
+    assert ".smoke.new" not in (reports / "report.md").read_text()
+    monkeypatch.setattr(sweep, "run_sweep", shorter)
+    stage.run(cfg)
+    assert sorted(p.name for p in last.iterdir()) == ["accuracy_cost.md", "points.json"]
+    assert (last / "accuracy_cost.md").read_text() == "this run\n"
+    assert sorted(p.name for p in reports.iterdir()) == [".lfcc.lock", "report.md", "smoke"]
+
+
+def test_a_report_without_evaluated_runs_drops_the_last_reports_tables(tmp_path, monkeypatch):
+    from pipeline.report import stage, sweep
+
+    reports = tmp_path / "out" / "reports"
+    (reports / "smoke").mkdir(parents=True)
+    (reports / "smoke" / "points.json").write_text('{"sweep": "smoke", "points": []}')
+    for name in ("table1.md", "table1.tex", "table2.md", "table2.tex", "notes.md"):
+        (reports / name).write_text("last report")
+    monkeypatch.setattr(sweep, "render", lambda out: {"accuracy_cost.md": "points"})
+    stage.run(composed("report", f"paths.root={tmp_path / 'out'}", "tracking=off"))
+    assert sorted(p.name for p in reports.iterdir()) == [".lfcc.lock", "notes.md", "report.md", "smoke"]
+    assert "Tables 1 and 2: no finished `lfcc eval` runs" in (reports / "report.md").read_text()
