@@ -3,10 +3,11 @@
 For each scene of the store's split (by default the 5 test sequences of dataset=viscosity_small
 that differ only in viscosity) and each gradient mode (through the geometry as well, or through
 the input features only), `estimate.starts` optimisations from random initial values
-(pipeline.estimate.optimize). Results go to <paths.estimates>/<model>/<dataset>/
-(estimate.json, table3.md, loss.png; parts/<mode>/<scene>.json as each finishes, reused by a rerun
-with the same settings) and to an MLflow run nested under the model's training run;
-`lfcc report` shows table3.md.
+(pipeline.estimate.optimize). Results go to <paths.estimates>/<model>/<dataset>/ (estimate.json,
+table3.md, loss.png), written into a fresh folder and swapped in when the run ends, and to an MLflow run
+nested under the model's training run; `lfcc report` shows table3.md. Each (scene, mode) result is kept
+as it finishes in `.<dataset>.parts/<mode>/<scene>.json` beside that folder (outside the swap), so a
+killed run's finished scenes are reused by a rerun with the same settings.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from pipeline.estimate.optimize import (Bounds, ViscosityLoss, check_start_frame
                                         optimise)
 from pipeline.store.scene import load_scene
 from pipeline.model.factory import torch_device
-from pipeline.paths import Paths, atomic_write_text
+from pipeline.paths import Paths, atomic_write_text, read_json
 from pipeline.store.zarr_store import Store
 from pipeline.timing import machine
 from pipeline.model.checkpoint import load_model
@@ -96,7 +97,8 @@ def estimate_scene(net, store: Store, scene_id: str, index: int, cfg, device, pa
     bounds, results, surface = Bounds(*ecfg.bounds), [], None
     for mode in ecfg.gradients:
         part = parts / mode / f"{scene_id}.json"
-        if part.exists() and (done := json.loads(part.read_text()))["settings"] == key:
+        done = read_json(part, "delete it, and rerun to estimate that scene again") if part.exists() else None
+        if done is not None and done["settings"] == key:
             print(f"  {scene_id} [{mode}]: finished earlier with the same settings ({part})", flush=True)
             results.append(done["result"])
             continue
@@ -213,17 +215,19 @@ def run(cfg) -> Path:
     net = tm.net.to(device)
     for p in net.parameters():  # nu is the only thing optimised
         p.requires_grad_(False)
-    out = Paths.from_config(cfg.paths).estimates / tm.label / store.label
+    estimates = Paths.from_config(cfg.paths).estimates
+    out = estimates / tm.label / store.label
+    parts = out.with_name(f".{out.name}.parts")
     modes, key = list(ecfg.gradients), settings(tm, store, ecfg)
     tags = {"lfcc.model": tm.label, "lfcc.dataset": store.label, "lfcc.model_run_id": tm.run_id or "",
             "lfcc.checkpoint": source, "lfcc.device": str(device), "lfcc.threads": torch.get_num_threads()}
-    with (locks.beside(out, "estimate folder"),
+    with (locks.output_folder(out, estimates, "estimate folder") as new,
           tracking.stage_run(cfg, "estimate", run_name=f"estimate-{tm.label}", parent_run_id=tm.run_id,
                              tags=tags) as tr):
         start, results = time.perf_counter(), []
         print("lfcc estimate: " + "; ".join(f"{m}: {MODE_TITLE[m]}" for m in modes), flush=True)
         for index, sid in enumerate(scene_ids):
-            for r in estimate_scene(net, store, sid, index, cfg, device, out / "parts", key):
+            for r in estimate_scene(net, store, sid, index, cfg, device, parts, key):
                 results.append(r)
                 tr.log_metrics({f"{r['mode']}_{sid}_{k}": r[k] for k in ("mean", "relative_error", "diverged")
                                 if r[k] is not None and math.isfinite(r[k])})
@@ -232,10 +236,9 @@ def run(cfg) -> Path:
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "iteration": tm.iteration, "model_run_id": tm.run_id, "store": str(store.path), "wall_s": wall_s,
                 "estimate": OmegaConf.to_container(ecfg, resolve=True)}
-        atomic_write_text(out / "estimate.json", json.dumps({"meta": meta, "scenes": results}, indent=1))
-        atomic_write_text(out / "table3.md", "## Table 3: viscosity estimation\n\n" + text + "\n")
-        files = [out / "estimate.json", out / "table3.md", plot(results, modes, out / "loss.png")]
-        for f in files:
+        atomic_write_text(new / "estimate.json", json.dumps({"meta": meta, "scenes": results}, indent=1))
+        atomic_write_text(new / "table3.md", "## Table 3: viscosity estimation\n\n" + text + "\n")
+        for f in [new / "estimate.json", new / "table3.md", plot(results, modes, new / "loss.png")]:
             tr.log_artifact(f, "estimate")
     print(f"\n{text}\n\nwritten: {out}/ (estimate.json, table3.md, loss.png)")
     return out / "table3.md"
