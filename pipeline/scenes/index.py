@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pipeline.paths import atomic_write_text, safe_name, scenes_dir
+from pipeline.paths import atomic_write_text, read_json, safe_name, scenes_dir
 from pipeline.scenes.spec import SceneSpec
 
 
@@ -26,5 +26,5 @@ def load_index(cfg) -> list[SceneSpec]:
     if not path.exists():
         raise FileNotFoundError(f"no scene specs at {path}: run `lfcc scenes` (or `lfcc data`) with the same "
                                 f"dataset first")
-    index = json.loads(path.read_text())
+    index = read_json(path, "rerun `lfcc scenes` (or `lfcc data`) with the same dataset to rebuild it")
     return [SceneSpec.load(path.parent / safe_name(f"{path}: scene file", e["file"])) for e in index["scenes"]]
