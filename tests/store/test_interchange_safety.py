@@ -211,3 +211,13 @@ def test_export_refuses_a_folder_another_run_writes(tmp_path, holder):
     cfg = composed("data", f"paths.root={root}", f"dataset.interchange={root / 'interchange' / 'tiny'}", "tracking=off")
     with pytest.raises(InUseError, match=f"export folder .*interchange/tiny is in use by pid {proc.pid}"):
         stage.export(cfg)
+
+
+def test_an_export_replaces_a_symlinked_target_and_never_follows_it(tmp_path, victim):
+    store = tiny_store(tmp_path / "s.zarr", 5, split="train")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "train.h5").symlink_to(victim / "keep.txt")
+    assert interchange.export_h5(store, out) == [out / "train.h5"]
+    assert not (out / "train.h5").is_symlink() and h5py.is_hdf5(out / "train.h5")
+    assert_intact(victim)
