@@ -20,8 +20,12 @@ class DatasetConfig:
     fps: int = 50
     store: str = "${paths.dataset}/${.name}-v${.version}.zarr"
     interchange: str = "${paths.root}/interchange/${.name}"  # LagrangeBench-style HDF5 (data export / import)
-    export_pad: bool = False  # pad every trajectory to one particle count (type -1)
-    export_walls: str = "all"  # all | reachable: only wall particles within a neighbour radius of the fluid
+    # the defaults are what LagrangeBench 0.0.1 runs on with its own defaults (docs/store-format.md): its
+    # jaxmd_vmap neighbour lists need one particle count, and its default GNS on all ~40k walls of a scene
+    # did not fit 23 GB
+    export_pad: bool = True  # pad every trajectory to one particle count (type -1)
+    export_walls: str = "reachable"  # reachable: only wall particles within a neighbour radius of the fluid | all
+    replace: bool = False  # data import into a store that holds scenes replaces them (else it is refused)
     frames_per_chunk: int = 16
     # test scenes that share one scene and differ only in viscosity (dataset=viscosity)
     viscosity_sweep: list[float] = field(default_factory=list)

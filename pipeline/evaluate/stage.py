@@ -41,6 +41,17 @@ def test_scenes(cfg) -> tuple[Store, list[str]]:
     return store, scenes[:cfg.eval.max_scenes] if cfg.eval.max_scenes else scenes
 
 
+def check_radius(tm: TrainedModel, store: Store, split: str) -> None:
+    """A model sized for one particle radius scores nothing meaningful on another: refused."""
+    radius = tm.config["model"]["particle_radius"]
+    other = store.other_radii(split, radius)
+    if other:
+        raise EvalInputError(f"{tm.label} was trained with model.particle_radius={radius:g}, but the {split} scenes "
+                             f"of {store.path} have particle radius {', '.join(f'{r:g}' for r in other)}: evaluate "
+                             f"a model trained on them (`lfcc train model.particle_radius={other[0]:g}` with this "
+                             "dataset.store)")
+
+
 def _mean(values) -> float | None:
     values = list(values)
     return sum(values) / len(values) if values else None
@@ -169,6 +180,7 @@ def evaluate(cfg, tm: TrainedModel, checkpoint: str, store: Store, scene_ids: li
 def run(cfg) -> Path:
     tm, checkpoint = load_model(cfg, cfg.eval.checkpoint)
     store, scene_ids = test_scenes(cfg)
+    check_radius(tm, store, cfg.eval.split)
     dataset = store.label
     out = eval_dir(cfg, dataset, tm.label, cfg.eval.split)
     device = torch_device(cfg.eval.device, "eval.device")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from omegaconf import OmegaConf
 
 from pipeline.config import DatasetConfig
 from pipeline.errors import UserInputError
@@ -36,6 +37,7 @@ from pipeline.store.zarr_store import STATIC, TRAJECTORIES, Store, StoreError, s
 PAD, FLUID, WALL, MOVING_WALL = -1, 0, 1, 2  # LagrangeBench's NodeType values
 SPLITS = ("train", "valid", "test")
 SHARED = 0o644  # LagrangeBench users read the files
+WALLS_TOTAL = "walls_total"  # scene attribute: the container's wall particles where the store holds fewer
 
 
 class InterchangeError(StoreError):
@@ -114,7 +116,8 @@ class Summary:
     scene_id: str
     split: str
     frames: int
-    walls: np.ndarray  # bool [M]: the wall particles exported
+    walls: np.ndarray  # bool [M]: the wall particles exported (of the store's M)
+    walls_total: int  # of the scene's container: M, or more where the store holds an imported trimmed export
     low: np.ndarray
     high: np.ndarray
     count: int  # fluid + exported walls
@@ -135,11 +138,11 @@ def _summarise(store: Store, split: str, sid: str, radius: float, walls: str) ->
         raise InterchangeError(f"scene {sid} has {len(fluid)} frames; LagrangeBench needs at least 3")
     keep = reachable(fluid, box, radius) if walls == "reachable" else np.ones(len(box), bool)
     points = np.concatenate([fluid.reshape(-1, 3), box[keep]])
-    return Summary(sid, split, len(fluid), keep, points.min(0).astype(np.float64), points.max(0).astype(np.float64),
-                   fluid.shape[1] + int(keep.sum()))
+    return Summary(sid, split, len(fluid), keep, int(g.attrs.get(WALLS_TOTAL, len(box))),
+                   points.min(0).astype(np.float64), points.max(0).astype(np.float64), fluid.shape[1] + int(keep.sum()))
 
 
-def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all") -> list[Path]:
+def export_h5(store: Store, out_dir: Path, pad: bool = True, walls: str = "reachable") -> list[Path]:
     """The store as a LagrangeBench data set in out_dir; `pad` pads every trajectory to num_particles_max
     (its trainer reuses the training split's neighbour list on the validation split), walls="reachable"
     keeps only the wall particles the fluid comes within a neighbour radius of."""
@@ -177,7 +180,9 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
             **{f"sequence_length_{split}": frames[split] - 1 for split in ("train", "test") if split in frames},
             **{f"num_trajs_{split}": sum(s.split == split for s in summaries) for split in SPLITS},
             "particle_types": {"pad": PAD, "fluid": FLUID, "solid_wall": WALL},
-            "lfcc_offset": offset.tolist(), "lfcc_gravity": list(gravity), "lfcc_pad": pad, "lfcc_walls": walls}
+            "lfcc_offset": offset.tolist(), "lfcc_gravity": list(gravity), "lfcc_pad": pad, "lfcc_walls": walls,
+            "lfcc_walls_kept": sum(int(s.walls.sum()) for s in summaries),
+            "lfcc_walls_total": sum(s.walls_total for s in summaries)}
     # metadata.json goes first and comes back last, so an export killed or failed midway is visibly incomplete
     # (LagrangeBench cannot load it) rather than new files beside the last export's statistics
     (out_dir / "metadata.json").unlink(missing_ok=True)
@@ -196,6 +201,49 @@ def export_h5(store: Store, out_dir: Path, pad: bool = False, walls: str = "all"
     meta |= displacement_statistics(moments)
     atomic_write_text(out_dir / "metadata.json", json.dumps(meta, indent=1), mode=SHARED)
     return written
+
+
+# The run LagrangeBench 0.0.1's own main.py does on the export: `python main.py -c <export>/lagrangebench.yaml`
+# from its repository (its NestedLoader reads `extends` under ./configs). Case, neighbour radius and bounds are
+# the metadata's (0.0.1 has no config key for them); what its defaults.yaml gets wrong for this data set is set.
+QUICK_STEPS = 100  # lagrangebench_quick.yaml: a smoke run
+
+
+def write_lagrangebench_configs(out_dir: Path) -> list[Path]:
+    """Beside an export's metadata.json, the LagrangeBench configs that run on it (lagrangebench_configs)."""
+    meta = json.loads((out_dir / "metadata.json").read_text())
+    written = []
+    for name, text in lagrangebench_configs(out_dir, meta).items():
+        atomic_write_text(out_dir / name, text, mode=SHARED)
+        written.append(out_dir / name)
+    return written
+
+
+def lagrangebench_configs(out_dir: Path, meta: dict) -> dict[str, str]:
+    """lagrangebench.yaml (train and validate on the export) and lagrangebench_quick.yaml (QUICK_STEPS steps)."""
+    folder = out_dir.resolve()
+    valid = meta["num_trajs_valid"] or meta["num_trajs_test"]
+    settings = {
+        "extends": "defaults.yaml", "mode": "train", "model": "gns", "data_dir": str(folder),
+        "eval_n_trajs": valid,  # its trainer asserts eval_n_trajs <= the validation trajectories (default 5)
+        "test": not meta["num_trajs_valid"],  # validate on the test split where there is no valid one
+        "neighbor_list_backend": "jaxmd_vmap", "f64": True,  # its defaults; matscipy needs f64: False (0.0.1)
+        "metrics": ["mse", "e_kin"],
+    }
+    header = "\n".join([
+        f"# LagrangeBench 0.0.1 on this lfcc export ({meta['case']}): from its repository's root,",
+        f"#   python main.py -c {folder}/{{name}}",
+        f"# case, radius and bounds come from metadata.json: default_connectivity_radius "
+        f"{meta['default_connectivity_radius']}, bounds {meta['bounds']},",
+        f"# {meta['num_particles_max']} particles a trajectory ({meta['lfcc_walls_kept']} of "
+        f"{meta['lfcc_walls_total']} wall particles kept, dataset.export_walls={meta['lfcc_walls']})",
+        "# known to fail in 0.0.1: neighbor_list_backend: matscipy with f64: True (an int32/int64 mismatch)", ""])
+    # its trainer validates at step % eval_steps == 0 for steps 1 .. step_max - 1: half-way, once; a GNS of
+    # a quarter the width and 2 of its 10 message passing steps, so that a CPU gets there in minutes
+    quick = settings | {"step_max": QUICK_STEPS, "log_steps": QUICK_STEPS // 10, "eval_steps": QUICK_STEPS // 2,
+                        "latent_dim": 32, "num_mp_steps": 2}
+    return {name: header.format(name=name) + OmegaConf.to_yaml(OmegaConf.create(values))
+            for name, values in (("lagrangebench.yaml", settings), ("lagrangebench_quick.yaml", quick))}
 
 
 def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, pads: np.ndarray) -> np.ndarray:
@@ -218,7 +266,9 @@ def _write_trajectory(grp, store: Store, s: Summary, offset: np.ndarray, pads: n
     grp.create_dataset("lfcc_boundary_points", data=box)
     grp.create_dataset("lfcc_boundary_normals", data=read("boundary_normals")[s.walls])
     grp.attrs["lfcc_scene_id"] = s.scene_id
-    grp.attrs["lfcc_attrs"] = json.dumps({k: v for k, v in g.attrs.items() if k != "checksums"})  # import redoes them
+    grp.attrs["lfcc_walls_total"] = s.walls_total
+    # import redoes the checksums, and the walls' total from the attribute above
+    grp.attrs["lfcc_attrs"] = json.dumps({k: v for k, v in g.attrs.items() if k not in ("checksums", WALLS_TOTAL)})
     return displacement_moments(shifted[:, :fluid.shape[1]])
 
 
@@ -302,8 +352,15 @@ def read_metadata(in_dir: Path) -> dict:
         if not (isinstance(value, list) and len(value) == 3 and all(map(_finite_number, value))):
             raise InterchangeError(f"{path}: {key}={value!r} must be [x, y, z] of finite numbers (as `lfcc data "
                                    f"export` writes it), or absent")
+    if isinstance(meta["dim"], bool) or not isinstance(meta["dim"], int):
+        raise InterchangeError(f"{path}: dim={meta['dim']!r} is a {type(meta['dim']).__name__}; it must be the "
+                               "whole number of spatial dimensions, written without quotes (\"dim\": 3)")
     if meta["dim"] != 3:
         raise InterchangeError(f"{path}: a {meta['dim']}D data set; lfcc's network is 3D, import a 3D one")
+    for key in ("lfcc_walls_kept", "lfcc_walls_total"):
+        if key in meta and (isinstance(meta[key], bool) or not isinstance(meta[key], int) or meta[key] < 0):
+            raise InterchangeError(f"{path}: {key}={meta[key]!r} must be a count of wall particles (as `lfcc data "
+                                   "export` writes it), or absent")
     if any(meta.get("periodic_boundary_conditions", [])):
         raise InterchangeError(f"{path}: periodic boundaries {meta['periodic_boundary_conditions']} are not "
                                "supported (lfcc's scenes are closed by wall particles): import a non-periodic "
@@ -457,20 +514,37 @@ def _trajectory(src: Source, split: str, path: Path, name: str, grp, where: str)
                  "step_mismatch": src.mismatch, "source": {"path": str(path.resolve()), "group": name}}
     else:  # written by lfcc: restore it exactly
         arrays, attrs = _lfcc_arrays(grp, where), _lfcc_attrs(grp, where)
+        total = int(grp.attrs.get("lfcc_walls_total", 0))
+        if total > len(arrays["boundary_points"]):  # a trimmed export: the store remembers the container's count
+            attrs[WALLS_TOTAL] = total
     check_trajectory(arrays, where)
     return Trajectory(scene_id, split, {k: arrays[k] for k in TRAJECTORIES + STATIC}, attrs, foreign)
 
 
-def import_h5(src: Source, store: Store, frames_per_chunk: int) -> int:
-    """Every trajectory of an inspected data set into the store; returns the count."""
+def trimmed_walls(meta: dict) -> str | None:
+    """How an lfcc export thinned its walls (dataset.export_walls=reachable), or None if it kept them all."""
+    kept, total = meta.get("lfcc_walls_kept"), meta.get("lfcc_walls_total")
+    if kept is not None and total is not None:
+        return f"{kept:,} of {total:,} wall particles" if kept < total else None
+    return "only the wall particles near the fluid" if meta.get("lfcc_walls") == "reachable" else None
+
+
+def import_h5(src: Source, store: Store, frames_per_chunk: int) -> list[str]:
+    """Every trajectory of an inspected data set into the store; returns their scene ids."""
+    trimmed = trimmed_walls(src.meta)
+    if trimmed:
+        print(f"lfcc data import: warning: {src.path} was exported with dataset.export_walls=reachable and holds "
+              f"{trimmed}: its scenes' containers are open beyond that band (eval's leak measure and rollouts see "
+              "holes); import an export made with dataset.export_walls=all for the whole container", file=sys.stderr)
     if src.mismatch:
         print(f"lfcc data import: warning: {src.path}: {'; '.join(src.mismatch)}. train and eval step with the data "
               "set's own values (recorded as `step_mismatch`); pretrained weights expect the paper's", file=sys.stderr)
-    count, foreign = 0, 0
+    written, foreign = [], 0
     for t in trajectories(src):
         store.write_scene(t.scene_id, t.split, t.arrays, t.attrs, frames_per_chunk)
-        count, foreign = count + 1, foreign + t.foreign
+        written.append(t.scene_id)
+        foreign += t.foreign
     if foreign:
         print(f"lfcc data import: {foreign} trajectories hold no {' or '.join(FOREIGN_MISSING)} (not in "
               "LagrangeBench's format): stored as zeros, listed in each scene's `missing` attribute", file=sys.stderr)
-    return count
+    return written

@@ -58,6 +58,7 @@ def export(cfg) -> list[Path]:
     with locks.beside(out_dir, "export folder"), tracking.stage_run(cfg, "export") as tr:
         files = interchange.export_h5(Store(cfg.dataset.store), out_dir, pad=cfg.dataset.export_pad,
                                       walls=cfg.dataset.export_walls)
+        files += interchange.write_lagrangebench_configs(out_dir)
         tr.log_metrics({"files": len(files)})
     print(f"lfcc data export: {', '.join(map(str, files)) or 'nothing to export'}")
     return files
@@ -71,11 +72,28 @@ def import_(cfg) -> Store:
         raise UserInputError(f"{src} does not exist: set dataset.interchange=<folder with train.h5 ...>")
     source = interchange.inspect(src)  # a refused data set leaves the store as it was
     with Store(cfg.dataset.store).writing() as store, tracking.stage_run(cfg, "import") as tr:
+        held = existing_scenes(store, cfg.dataset.replace)
         store.create(cfg.dataset.name, cfg.dataset.version)
-        count = interchange.import_h5(source, store, cfg.dataset.frames_per_chunk)
-        tr.log_metrics({"scenes_imported": count})
-    print(f"lfcc data import: {count} trajectories from {src} into {store.path}")
+        imported = interchange.import_h5(source, store, cfg.dataset.frames_per_chunk)
+        if held:  # only now, with every new scene in place: an import that fails midway drops nothing
+            store.drop_scenes(set(imported))
+            store.relabel(cfg.dataset.name, cfg.dataset.version)
+        tr.log_metrics({"scenes_imported": len(imported), "scenes_replaced": len(held)})
+    replaced = f", replacing its {len(held)} scenes" if held else ""
+    print(f"lfcc data import: {len(imported)} trajectories from {src} into {store.path}{replaced}")
     return store
+
+
+def existing_scenes(store: Store, replace: bool) -> list[str]:
+    """The scenes an import would mix with: refused unless dataset.replace=true asks to replace them."""
+    if not store.manifest_path.exists():
+        return []
+    held = list(store.manifest()["scenes"])
+    if held and not replace:
+        raise UserInputError(f"{store.path} already holds {len(held)} scenes ({store.label}); importing would mix "
+                             "two data sets: set dataset.name=<a new name> (or dataset.store=<a new folder>), or "
+                             "dataset.replace=true to replace them")
+    return held
 
 
 def verify(cfg) -> list[str]:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -176,6 +177,31 @@ class Store:
 
     def open_scene(self, scene_id: str):
         return zarr.open_group(self.scene_dir(scene_id), mode="r", zarr_format=3)
+
+    def other_radii(self, split: str, radius: float) -> list[float]:
+        """The particle radii of the split's complete scenes (their specs') that differ from a network's `radius`:
+        a network's filters and neighbour search are sized by it (an imported data set's is its dx / 2)."""
+        specs = (self.open_scene(sid).attrs.get("spec") or {} for sid in self.scenes(split))
+        radii = {float(spec["particle_radius"]) for spec in specs if "particle_radius" in spec}  # verify: the rest
+        return sorted(r for r in radii if not math.isclose(r, radius, rel_tol=1e-6))
+
+    def drop_scenes(self, keep: set[str]) -> None:
+        """Remove every scene not in `keep` (manifest entry and folder)."""
+        m = self.manifest()
+        dropped = sorted(set(m["scenes"]) - keep)
+        for sid in dropped:
+            del m["scenes"][sid]
+        self._write_manifest(m)  # first: a scene the manifest does not list is never read
+        for sid in dropped:
+            rmtree_inside(self.scene_dir(sid), self.path)
+
+    def relabel(self, dataset: str, version: int) -> None:
+        """Name the store for the data set it now holds (`lfcc data import dataset.replace=true`)."""
+        m = self.manifest()
+        m["dataset"], m["dataset_version"] = dataset, version
+        self._write_manifest(m)
+        root = zarr.open_group(self.path, mode="a", zarr_format=3)
+        root.attrs.update({"dataset": dataset, "dataset_version": version})
 
     def fingerprint(self, scene_ids: list[str]) -> str:
         """What the scenes hold, in 16 hex digits: their ids, splits, sizes and array checksums. A training run

@@ -33,6 +33,7 @@ from pipeline.model.integrate import clip_steps
 from pipeline.model.loss import batch_loss
 from pipeline.paths import model_dir
 from pipeline.store.dataset import ClipDataset
+from pipeline.store.zarr_store import Store
 from pipeline.train.batches import Batches, to_device
 from pipeline.train.noise import noise_generator, with_input_noise
 from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_weights, save_checkpoint, save_weights
@@ -186,6 +187,15 @@ def announce(model, data: ClipDataset, valid: ClipDataset | None, tcfg, start: i
     return expected
 
 
+def check_radius(cfg) -> None:
+    """The network's particle radius must be the data's: refused before anything is trained."""
+    other = Store(cfg.dataset.store).other_radii("train", cfg.model.particle_radius)
+    if other:
+        raise ConfigError(f"model.particle_radius={cfg.model.particle_radius:g}, but the train scenes of "
+                          f"{cfg.dataset.store} have particle radius {', '.join(f'{r:g}' for r in other)} (an "
+                          f"imported data set's is its dx / 2): set model.particle_radius={other[0]:g}")
+
+
 def train(cfg, run) -> Path:
     t = cfg.train
     rank, world = _distributed()
@@ -193,6 +203,7 @@ def train(cfg, run) -> Path:
     if cfg.model.precision != "fp32":  # bf16 applies have no backward (csrc/cconv/cconv.h)
         raise ConfigError(f"model.precision={cfg.model.precision} is for eval, rollout and sweeps: train with "
                           "model.precision=fp32 (the default) and pass model.precision=bf16 to those")
+    check_radius(cfg)
     torch.manual_seed(t.seed)
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)

@@ -120,10 +120,10 @@ def test_hdf5_round_trip_is_lossless(tiny_data, tmp_path):
     root, store = tiny_data
     from pipeline.store import interchange
 
-    files = interchange.export_h5(store, tmp_path / "h5")
+    files = interchange.export_h5(store, tmp_path / "h5", pad=False, walls="all")  # every wall: lossless
     assert {f.name for f in files} == {"train.h5", "valid.h5", "test.h5"}
     back = Store(tmp_path / "back.zarr").create("back", 1)
-    assert interchange.import_h5(interchange.inspect(tmp_path / "h5"), back, 16) == 4
+    assert len(interchange.import_h5(interchange.inspect(tmp_path / "h5"), back, 16)) == 4
     assert verify_store(back)[0] == []
     for sid in store.scenes():
         for name in ("positions", "velocities", "density", "boundary_points", "boundary_normals"):

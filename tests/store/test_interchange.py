@@ -122,7 +122,7 @@ def test_thinned_walls_are_the_band_the_fluid_reaches(tiny_data, exported):
 @pytest.mark.parametrize("layout", [(False, "all"), (True, "reachable")])
 def test_export_import_export_is_identical(tmp_path, exported, layout):
     back = Store(tmp_path / "back.zarr").create("back", 1)
-    assert interchange.import_h5(interchange.inspect(exported[layout]), back, 16) == 4
+    assert len(interchange.import_h5(interchange.inspect(exported[layout]), back, 16)) == 4
     assert verify_store(back)[0] == []
     interchange.export_h5(back, tmp_path / "again", pad=layout[0], walls=layout[1])
     first, second = h5_contents(exported[layout]), h5_contents(tmp_path / "again")
@@ -196,7 +196,7 @@ def test_import_of_a_lagrangebench_data_set(tmp_path, capsys):
     src = interchange.inspect(write_lagrangebench(tmp_path / "3D_LDC"))
     assert src.fps == 20.0 and src.gravity == (0.0, 0.0, 0.0)
     store = Store(tmp_path / "ldc.zarr").create("ldc", 1)
-    assert interchange.import_h5(src, store, 16) == 4
+    assert len(interchange.import_h5(src, store, 16)) == 4
     assert "frame rate 20 Hz, not 50 Hz" in capsys.readouterr().err
     assert verify_store(store)[0] == []
     sid = store.scenes("train")[0]
@@ -249,3 +249,125 @@ def test_train_and_eval_run_on_an_imported_data_set(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     r = run_lfcc("eval", *common, "eval.timing_repeats=2", root=tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
+
+
+# -- LagrangeBench 0.0.1 on its own defaults (issue 32) -----------------------------------------------------------
+# What its code needs of a data set (lagrangebench/data/data.py, case_setup/, train/trainer.py at tag 0.0.1):
+# H5Dataset reads the sequence length of group "00000" and slices `position` [T, N, dim] as float32 and
+# `particle_type` [N] as int64 (NodeType, -1 the pad); jaxmd_vmap batches samples of one split with vmap and its
+# trainer reuses the training split's neighbour list on the validation split, so every trajectory of every split
+# must hold the same N; the case setup reads bounds, radius, statistics and num_particles_max from metadata.json.
+LAGRANGEBENCH_INTS = ("dim", "write_every", "num_particles_max", "sequence_length_train", "sequence_length_test")
+LAGRANGEBENCH_FLOATS = ("dt", "dx", "default_connectivity_radius")
+
+
+@pytest.fixture(scope="module")
+def default_export(tiny_data, tmp_path_factory):
+    """`lfcc data export` with every default, as a LagrangeBench user runs it: (folder, its stdout)."""
+    root, store = tiny_data
+    folder = tmp_path_factory.mktemp("lb") / "export"
+    r = run_lfcc("data", "export", f"dataset.store={store.path}", f"dataset.interchange={folder}", root=root)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return folder, r.stdout
+
+
+def test_default_export_has_the_shapes_and_dtypes_lagrangebench_batches(tiny_data, default_export):
+    _, store = tiny_data
+    folder, _ = default_export
+    meta = json.loads((folder / "metadata.json").read_text())
+    assert meta["lfcc_pad"] is True and meta["lfcc_walls"] == "reachable"
+    for key in LAGRANGEBENCH_INTS:
+        assert type(meta[key]) is int, key
+    for key in LAGRANGEBENCH_FLOATS:
+        assert type(meta[key]) is float, key
+    for key in ("vel_mean", "vel_std", "acc_mean", "acc_std"):
+        assert len(meta[key]) == 3 and all(type(v) is float for v in meta[key]), key
+    assert all(type(lo) is float and type(hi) is float and lo < hi for lo, hi in meta["bounds"])
+    counts, walls = set(), 0
+    for split in ("train", "valid", "test"):
+        with h5py.File(folder / f"{split}.h5", "r") as f:
+            assert "00000" in f  # H5Dataset reads the split's sequence length there
+            frames = f["00000/position"].shape[0]
+            for grp in f.values():
+                pos, types = grp["position"], grp["particle_type"]
+                assert pos.dtype == np.float32 and pos.ndim == 3 and pos.shape[0] == frames and pos.shape[2] == 3
+                assert types.dtype == np.int64 and types.shape == pos.shape[1:2]
+                assert set(np.unique(types[...]).tolist()) <= {-1, 0, 1}
+                counts.add(pos.shape[1])
+                walls += int((types[...] == 1).sum())
+    assert counts == {meta["num_particles_max"]}  # one particle count in every file: jaxmd_vmap batches them
+    assert meta["lfcc_walls_kept"] == walls
+    assert meta["lfcc_walls_total"] == sum(len(read_array(store, sid, "boundary_points")) for sid in store.scenes())
+    assert 0 < walls < meta["lfcc_walls_total"]
+
+
+def test_default_export_writes_lagrangebench_configs_for_the_data_set(default_export):
+    from omegaconf import OmegaConf
+
+    folder, stdout = default_export
+    meta = json.loads((folder / "metadata.json").read_text())
+    full = OmegaConf.load(folder / "lagrangebench.yaml")
+    quick = OmegaConf.load(folder / "lagrangebench_quick.yaml")
+    assert "lagrangebench.yaml" in stdout and "lagrangebench_quick.yaml" in stdout
+    for config in (full, quick):
+        assert config.extends == "defaults.yaml" and config.mode == "train" and config.model == "gns"
+        assert config.data_dir == str(folder.resolve())
+        # its trainer asserts eval_n_trajs <= the validation trajectories; defaults.yaml says 5
+        assert 1 <= config.eval_n_trajs <= meta["num_trajs_valid"]
+        assert config.neighbor_list_backend == "jaxmd_vmap" and config.f64 is True
+        assert set(config.metrics) <= {"mse", "mae", "sinkhorn", "e_kin"}
+    assert "step_max" not in full  # LagrangeBench's own schedule
+    assert 0 < quick.eval_steps < quick.step_max == interchange.QUICK_STEPS  # it validates at step % eval_steps
+    assert "matscipy" in (folder / "lagrangebench.yaml").read_text()  # the setting known to fail is named
+
+
+def test_reimport_of_a_wall_trimmed_export_is_warned_of(default_export, tmp_path, capsys):
+    folder, _ = default_export
+    meta = json.loads((folder / "metadata.json").read_text())
+    back = Store(tmp_path / "back.zarr").create("back", 1)
+    interchange.import_h5(interchange.inspect(folder), back, 16)
+    err = capsys.readouterr().err
+    assert f"{meta['lfcc_walls_kept']:,} of {meta['lfcc_walls_total']:,} wall particles" in err
+    assert "dataset.export_walls=all" in err
+
+
+def test_dim_given_as_a_string_is_named_as_a_type_error(tmp_path):
+    folder = write_lagrangebench(tmp_path / "3D_LDC")
+    meta = json.loads((folder / "metadata.json").read_text())
+    (folder / "metadata.json").write_text(json.dumps(meta | {"dim": "3"}))
+    r = run_lfcc("data", "import", f"dataset.interchange={folder}", f"dataset.store={tmp_path / 'ldc.zarr'}",
+                 root=tmp_path / "out")
+    assert r.returncode == 2, r.stderr
+    assert "dim='3' is a str" in r.stderr and "without quotes" in r.stderr and "3D one" not in r.stderr
+    assert not (tmp_path / "ldc.zarr").exists()
+
+
+def test_import_into_a_store_that_holds_scenes_is_refused_unless_replace(tmp_path):
+    folder = write_lagrangebench(tmp_path / "3D_LDC")
+    common = [f"dataset.interchange={folder}", f"dataset.store={tmp_path / 'ldc.zarr'}", "dataset.name=ldc"]
+    old = Store(tmp_path / "ldc.zarr").create("old", 1)
+    arrays = {"positions": np.zeros((4, 2, 3)), "velocities": np.zeros((4, 2, 3)), "density": np.zeros((4, 2)),
+              "boundary_points": np.ones((3, 3)), "boundary_normals": np.ones((3, 3))}
+    old.write_scene("old-0", "train", arrays, {"fps": 50}, 4)
+    before = old.manifest()
+    r = run_lfcc("data", "import", *common, root=tmp_path / "out")
+    assert r.returncode == 2 and "already holds 1 scenes" in r.stderr and "dataset.replace=true" in r.stderr, r.stderr
+    assert len([line for line in r.stderr.splitlines() if line.startswith("lfcc ")]) == 1  # one line of lfcc's
+    assert old.manifest() == before  # nothing mixed in
+    r = run_lfcc("data", "import", *common, "dataset.replace=true", root=tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    replaced = Store(tmp_path / "ldc.zarr")
+    assert len(replaced.scenes()) == 4 and "old-0" not in replaced.manifest()["scenes"]
+    assert not replaced.scene_dir("old-0").exists() and replaced.label == "ldc-v1"
+    assert verify_store(replaced)[0] == []
+
+
+def test_training_with_another_particle_radius_than_the_data_is_refused(tmp_path):
+    folder = write_lagrangebench(tmp_path / "3D_LDC")
+    meta = json.loads((folder / "metadata.json").read_text())
+    (folder / "metadata.json").write_text(json.dumps(meta | {"dx": 0.04}))  # radius 0.02, not the model's 0.025
+    common = [f"dataset.store={tmp_path / 'ldc.zarr'}", "dataset.name=ldc"]
+    assert run_lfcc("data", "import", f"dataset.interchange={folder}", *common, root=tmp_path / "out").returncode == 0
+    r = run_lfcc("train", *common, "train.iterations=1", root=tmp_path / "out")
+    assert r.returncode == 2 and "set model.particle_radius=0.02" in r.stderr, r.stderr
+    assert not list((tmp_path / "out").rglob("last.pt"))
