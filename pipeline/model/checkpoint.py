@@ -230,6 +230,14 @@ def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
     return model, str(path)
 
 
+def model_label(cfg, ref: str | None) -> str:
+    """The label load_model gives the model a reference names: what lfcc eval files its results under."""
+    if ref is not None and str(ref).startswith(DLF_PREFIX):
+        return PUBLISHED_LABEL
+    path = resolve_checkpoint(cfg, None if ref is None else str(ref))
+    return path.stem if path.parent == registry.MODELS_DIR else trained_model(path).label
+
+
 if __name__ == "__main__":  # python -m pipeline.model.checkpoint NAME CHECKPOINT CARD_FIELDS.json
     import json
     import sys

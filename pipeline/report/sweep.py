@@ -37,7 +37,7 @@ from pipeline import config
 from pipeline.config import ConfigError, ModelConfig, SolverConfig
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.jobs import simulate
-from pipeline.model.checkpoint import DLF_PREFIX, PUBLISHED_LABEL
+from pipeline.model.checkpoint import model_label
 from pipeline.paths import CONF_DIR, Paths, atomic_write_text, eval_dir, model_dir, read_json, safe_name
 from pipeline.report import accuracy_cost, scaling
 from pipeline.scenes.spec import SceneSpec
@@ -240,8 +240,7 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
                  logs / f"{label}-eval.log")
     if code != 0:
         return point | {"status": f"lfcc eval exited {code} (log: {logs / f'{label}-eval.log'})"}
-    model_label = PUBLISHED_LABEL if checkpoint.startswith(DLF_PREFIX) else name
-    out = eval_dir(cfg, ref_store.label, model_label, cfg.report.split)
+    out = eval_dir(cfg, ref_store.label, model_label(cfg, checkpoint), cfg.report.split)
     result = read_json(out / "metrics.json", f"rerun the sweep: it evaluates {label} again")
     s, meta = result["summary"], result["meta"]
     rows = _nstep_rows(out / "nstep.csv", error_keys(list(sw.horizons)))

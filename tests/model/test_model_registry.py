@@ -8,7 +8,7 @@ import torch
 from conftest import run_lfcc
 from pipeline.errors import UserInputError
 from pipeline.model import registry
-from pipeline.model.checkpoint import CheckpointError, load_checkpoint, load_model
+from pipeline.model.checkpoint import PUBLISHED_LABEL, CheckpointError, load_checkpoint, load_model, model_label
 
 
 @pytest.fixture
@@ -33,6 +33,10 @@ def test_a_shipped_model_loads_by_its_name_with_its_training_weights(shipped):
     assert card["sha256"] == registry.sha256(models / "tiny-model.pt") and card["iteration"] == 2
     model, source = load_model(None, "tiny-model")
     assert model.label == "tiny-model" and source == str(models / "tiny-model.pt")
+    # the sweeps find a named model's results where eval files them: under the label load_model gives
+    assert model_label(None, "tiny-model") == "tiny-model"
+    assert model_label(None, str(last)) == load_model(None, str(last))[0].label == "default"
+    assert model_label(None, "dlf:any.pt") == PUBLISHED_LABEL
     trained = load_checkpoint(last)["model"]
     assert all(torch.equal(v, trained[k]) for k, v in model.net.state_dict().items())
     assert "optimizer" not in torch.load(models / "tiny-model.pt", weights_only=True)  # weights and config only
