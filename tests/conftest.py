@@ -117,6 +117,17 @@ def read_array(store, scene_id: str, name: str):
     return store.open_scene(scene_id)[name][...]
 
 
+@pytest.fixture(autouse=True)
+def outside_any_hydra_app():
+    """Each test starts outside a Hydra app, as a user's command does: code that composes inside the
+    running app when there is one (report/sweep.py) must not find one a failed earlier test left behind."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    yield
+    GlobalHydra.instance().clear()
+
+
 @pytest.fixture
 def out_root(tmp_path, monkeypatch):
     root = tmp_path / "lfcc-out"
