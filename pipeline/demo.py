@@ -24,12 +24,9 @@ def store_table(store: Store) -> str:
 def experiment_config(experiment: str):
     """demo's config with one experiment applied, as `lfcc demo +experiment=<name>` would compose it."""
     from hydra import compose
-    from hydra.core.hydra_config import HydraConfig
 
-    try:
-        user = list(HydraConfig.get().overrides.task)
-    except ValueError:  # not under a Hydra app
-        user = []
+    command = config.running_command()
+    user = command[0] if command else []
     cfg = compose(config_name="demo", overrides=[*user, f"+experiment={experiment}"])
     config.validate(cfg)
     return cfg

@@ -26,7 +26,7 @@ from pipeline.config.report import ScalingConfig, SweepConfig, ReportConfig
 from pipeline.config.stages import (
     DataStageConfig, TrainStageConfig, EvalStageConfig, EstimateStageConfig,
     RolloutStageConfig, ReportStageConfig, BenchStageConfig, DemoStageConfig, SCHEMAS)
-from pipeline.config.registry import register, validate
+from pipeline.config.registry import register, running_command, validate
 
 __all__ = [
     "ConfigError", "CONTAINERS", "SHAPES", "BOUNDARY_METHODS", "EFFECT_METHODS", "PathsConfig", "TrackingConfig",
@@ -35,5 +35,5 @@ __all__ = [
     "CHECKS", "Threshold", "SuiteConfig", "RolloutConfig", "BenchConfig", "ESTIMATE_GRADIENTS", "EstimateConfig",
     "ScalingConfig", "SweepConfig", "ReportConfig", "DataStageConfig", "TrainStageConfig", "EvalStageConfig",
     "EstimateStageConfig", "RolloutStageConfig", "ReportStageConfig", "BenchStageConfig", "DemoStageConfig",
-    "SCHEMAS", "register", "validate",
+    "SCHEMAS", "register", "running_command", "validate",
 ]

@@ -14,6 +14,19 @@ def register() -> None:
         cs.store(name=f"schema_{name}", node=schema)
 
 
+def running_command() -> tuple[list[str], dict[str, str]] | None:
+    """(the overrides, the option chosen for each config group) of the `lfcc` command running in this process,
+    for the runs it composes or starts in its name; None outside a Hydra app. Hydra's HydraConfig outlives
+    its app, so a finished app's overrides (an earlier in-process command) are never read."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    if not (GlobalHydra.instance().is_initialized() and HydraConfig.initialized()):
+        return None
+    hc = HydraConfig.get()
+    return list(hc.overrides.task), dict(hc.runtime.choices)
+
+
 def _reject_unknown_keys(node: DictConfig, path: str = "") -> None:
     """`+key=value` can add keys a schema lacks; reject them as a misspelling would be."""
     schema = OmegaConf.get_type(node)

@@ -92,6 +92,9 @@ def write(reports: Path, text: str, files: dict[str, str]) -> None:
 def run(cfg) -> Path:
     paths = Paths.from_config(cfg.paths)
     with locks.exclusive(paths.reports, "reports folder"), tracking.stage_run(cfg, "report") as tr:
+        # report.md goes first and comes back last (write): a report killed midway has none, visibly
+        # incomplete, rather than the last report's text beside this one's sweep or tables
+        (paths.reports / "report.md").unlink(missing_ok=True)
         if cfg.report.sweep:
             measure_sweep(cfg, tr, paths.reports)
         try:

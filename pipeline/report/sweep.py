@@ -49,14 +49,12 @@ SHARED_GROUPS = ("dataset", "paths", "tracking", "scene")  # the report's overri
 
 def shared_overrides() -> list[str]:
     """The report's own command-line overrides of the data set, paths and tracking, for its child runs."""
-    from hydra.core.hydra_config import HydraConfig
-
-    try:
-        hc = HydraConfig.get()
-    except ValueError:  # not under a Hydra app: the defaults
+    command = config.running_command()
+    if command is None:  # not under a Hydra app: the defaults
         return []
-    keep = [o for o in hc.overrides.task if o.lstrip("+~").split("=")[0].split(".")[0] in SHARED_GROUPS]
-    chosen = [] if any(o.startswith("dataset=") for o in keep) else [f"dataset={hc.runtime.choices['dataset']}"]
+    task, choices = command
+    keep = [o for o in task if o.lstrip("+~").split("=")[0].split(".")[0] in SHARED_GROUPS]
+    chosen = [] if any(o.startswith("dataset=") for o in keep) else [f"dataset={choices['dataset']}"]
     return [*chosen, *keep]
 
 
@@ -198,9 +196,8 @@ def _eval_args(cfg, label: str, overrides: list[str], shared: list[str], checkpo
 def _composed(config_name: str, overrides: list[str]):
     """A stage's config as its command composes it, inside this Hydra app or, outside one, from conf/."""
     from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
 
-    if GlobalHydra.instance().is_initialized():
+    if config.running_command() is not None:
         return compose(config_name=config_name, overrides=overrides)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name=config_name, overrides=overrides)

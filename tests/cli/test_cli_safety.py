@@ -38,16 +38,22 @@ def write_a_summary(cfg):
     atomic_write_text(Path(cfg.paths.root) / "summary.json", "{}")
 
 
+def one_line_exit_1(root, stage_function: str, capsys) -> str:
+    """What `lfcc bench` prints when its stage is this module's stage_function, asserting one line and exit 1."""
+    cfg = composed("bench", f"paths.root={root}")
+    with pytest.raises(SystemExit) as exit_:
+        cli._run_task("bench", cli.Stage("bench", f"{__name__}:{stage_function}", ""), cfg)
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 1 and len(err.splitlines()) == 1
+    return err
+
+
 def test_a_full_disk_is_the_users_error_naming_the_path_and_free_space(tmp_path, monkeypatch, capsys):
     def no_space(self, *args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", str(self))
 
     monkeypatch.setattr(Path, "write_text", no_space)
-    cfg = composed("bench", f"paths.root={tmp_path}")
-    with pytest.raises(SystemExit) as exit_:
-        cli._run_task("bench", cli.Stage("bench", f"{__name__}:write_a_summary", ""), cfg)
-    err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 1 and len(err.splitlines()) == 1
+    err = one_line_exit_1(tmp_path, "write_a_summary", capsys)
     assert err.startswith(f"lfcc bench: no space left on the device writing {tmp_path}/.summary.")
     assert " GiB free there): free some space, or set paths.root" in err and "internal" not in err
 
@@ -166,11 +172,7 @@ def fail_on_a_full_disk(cfg):
 
 
 def test_a_full_disk_behind_another_error_is_still_the_users(tmp_path, capsys):
-    cfg = composed("bench", f"paths.root={tmp_path}")
-    with pytest.raises(SystemExit) as exit_:
-        cli._run_task("bench", cli.Stage("bench", f"{__name__}:fail_on_a_full_disk", ""), cfg)
-    err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 1 and len(err.splitlines()) == 1
+    err = one_line_exit_1(tmp_path, "fail_on_a_full_disk", capsys)
     assert err.startswith(f"lfcc bench: no space left on the device writing {tmp_path}/checkpoints/last.pt (")
 
 

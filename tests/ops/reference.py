@@ -12,6 +12,21 @@ import torch
 from pipeline.ops.options import ConvOptions
 
 
+def ragged_scene(seed=0, n_inp=40, n_out=25, dtype=torch.float64):
+    """Random points in the unit cube, the first 3 queries far from every input point (empty rows)."""
+    g = torch.Generator().manual_seed(seed)
+    inp = torch.rand(n_inp, 3, generator=g, dtype=dtype)
+    out = torch.rand(n_out, 3, generator=g, dtype=dtype)
+    out[:3] += 5.0
+    return inp, out
+
+
+def neighbour_lists(nb):
+    """Each query's neighbour indices from a Neighbors' CSR (index, row_splits)."""
+    rs = nb.row_splits.tolist()
+    return [nb.index[rs[q]:rs[q + 1]].tolist() for q in range(len(rs) - 1)]
+
+
 def radius_search(points, queries, radius, ignore_query_point=False):
     """List of neighbour-index lists, one per query, ascending.
 

@@ -18,29 +18,16 @@ OPTIONS = [ConvOptions((3, 4, 5), i, m, a, w) for i, m, a, w in
            itertools.product(("linear", "linear_border"), MAPPINGS, (True, False), ("poly6", "none"))]
 
 
-def scene(seed=0, n_inp=30, n_out=20, dtype=F64):
-    g = torch.Generator().manual_seed(seed)
-    inp = torch.rand(n_inp, 3, generator=g, dtype=dtype)
-    out = torch.rand(n_out, 3, generator=g, dtype=dtype)
-    out[:2] += 5.0  # no neighbours
-    return inp, out
-
-
-def lists(nb):
-    rs = nb.row_splits.tolist()
-    return [nb.index[rs[q]:rs[q + 1]].tolist() for q in range(len(rs) - 1)]
-
-
 def randn(*shape, seed, dtype=F64):
     return torch.randn(*shape, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 
 
 @pytest.mark.parametrize("options", OPTIONS, ids=str)
 def test_values_match_reference_evaluated_at_minus_d(options):
-    inp, out = scene()
+    inp, out = reference.ragged_scene(n_inp=30, n_out=20)
     nb = radius_search(inp, out, 0.3)
     W, f, h = randn(*options.kernel_size, 2, 3, seed=1), randn(len(inp), 2, seed=2), randn(len(out), 2, seed=3)
-    ref = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, lists(nb), options)
+    ref = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, reference.neighbour_lists(nb), options)
     for backend in ("compiled", "torch"):
         geo = cconv_geometry(inp, out, 0.6, nb, options, backend=backend)
         ours = cconv_apply_antisymmetric(W, f, h, geo, options, backend=backend)
@@ -50,10 +37,10 @@ def test_values_match_reference_evaluated_at_minus_d(options):
 @pytest.mark.parametrize("cin, cout", [(64, 3), (8, 16), (96, 64)], ids=["features_first", "panels", "patches_96"])
 def test_float32_paths_match_reference(cin, cout):
     options = ConvOptions()
-    inp, out = scene(seed=4, n_inp=40, n_out=25)
+    inp, out = reference.ragged_scene(seed=4, n_inp=40, n_out=25)
     nb = radius_search(inp, out, 0.3)
     W, f, h = randn(4, 4, 4, cin, cout, seed=5), randn(len(inp), cin, seed=6), randn(len(out), cin, seed=7)
-    ref = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, lists(nb), options)
+    ref = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, reference.neighbour_lists(nb), options)
     geo = cconv_geometry(inp.float(), out.float(), 0.6, nb, options)
     ours = cconv_apply_antisymmetric(W.float(), f.float(), h.float(), geo, options)
     torch.testing.assert_close(ours.double(), ref, rtol=1e-4, atol=1e-4 * float(ref.abs().max()))
@@ -63,7 +50,7 @@ def test_float32_paths_match_reference(cin, cout):
                                                                 False, "none")], ids=str)
 @pytest.mark.parametrize("cin, cout", [(2, 2), (8, 2)], ids=["patches", "features_first"])
 def test_gradcheck_filters_features_query_features_positions(options, cin, cout):
-    inp0, out0 = scene(seed=8, n_inp=12, n_out=8)
+    inp0, out0 = reference.ragged_scene(seed=8, n_inp=12, n_out=8)
     nb = radius_search(inp0, out0, 0.35)
     W = randn(*options.kernel_size, cin, cout, seed=9).requires_grad_()
     f, h = randn(len(inp0), cin, seed=10).requires_grad_(), randn(len(out0), cin, seed=11).requires_grad_()
@@ -77,7 +64,7 @@ def test_gradcheck_filters_features_query_features_positions(options, cin, cout)
 
 def test_gradients_match_autograd_through_reference():
     options = ConvOptions()
-    inp0, out0 = scene(seed=12, n_inp=16, n_out=10)
+    inp0, out0 = reference.ragged_scene(seed=12, n_inp=16, n_out=10)
     nb = radius_search(inp0, out0, 0.3)
     W0, f0, h0 = randn(4, 4, 4, 2, 3, seed=13), randn(16, 2, seed=14), randn(10, 2, seed=15)
     grads = []
@@ -86,7 +73,7 @@ def test_gradients_match_autograd_through_reference():
         if impl == "ours":
             y = cconv_apply_antisymmetric(W, f, h, cconv_geometry(inp, out, 0.6, nb, options), options)
         else:
-            y = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, lists(nb), options)
+            y = reference.antisymmetric_conv(W, f, h, inp, out, 0.6, reference.neighbour_lists(nb), options)
         (y * torch.linspace(-1, 1, y.numel(), dtype=F64).view_as(y)).sum().backward()
         grads.append([W.grad, f.grad, h.grad, inp.grad, out.grad])
     for a, b in zip(*grads):
@@ -118,7 +105,7 @@ def test_outputs_of_an_isolated_system_sum_to_zero(dtype, cin, cout):
 
 def test_only_the_antisymmetric_part_of_the_filters_acts_and_learns():
     options = ConvOptions()
-    inp, out = scene(seed=19)
+    inp, out = reference.ragged_scene(seed=19, n_inp=30, n_out=20)
     geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), options)
     W, X = randn(4, 4, 4, 3, 2, seed=20).requires_grad_(), randn(4, 4, 4, 3, 2, seed=21)
     f, h = randn(len(inp), 3, seed=22), randn(len(out), 3, seed=23)
@@ -132,7 +119,7 @@ def test_only_the_antisymmetric_part_of_the_filters_acts_and_learns():
 
 def test_opcheck():
     options = ConvOptions()
-    inp, out = scene(seed=24)
+    inp, out = reference.ragged_scene(seed=24, n_inp=30, n_out=20)
     nb = radius_search(inp, out, 0.35)
     geo = cconv_geometry(inp, out, 0.7, nb, options)
     args = (randn(4, 4, 4, 3, 2, seed=25).requires_grad_(), randn(len(inp), 3, seed=26).requires_grad_(),
@@ -146,7 +133,7 @@ def test_opcheck():
     (dataclasses.replace(ConvOptions(), normalize=True), "normalize=True is not supported"),
 ])
 def test_options_that_break_the_cancellation_are_refused(options, message):
-    inp, out = scene()
+    inp, out = reference.ragged_scene(n_inp=30, n_out=20)
     geo = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), options)
     with pytest.raises(ValueError, match=message):
         cconv_apply_antisymmetric(randn(4, 4, 4, 2, 2, seed=0), randn(len(inp), 2, seed=1), randn(len(out), 2, seed=2),
@@ -163,7 +150,7 @@ def test_layer_refuses_a_bias_and_bf16(kwargs, message):
 
 
 def test_layer_refuses_per_point_extents_and_missing_query_features():
-    inp, out = scene()
+    inp, out = reference.ragged_scene(n_inp=30, n_out=20)
     conv = ContinuousConv(2, 3, extent=0.6, bias=False, antisymmetric=True).double()
     f, h = randn(len(inp), 2, seed=1), randn(len(out), 2, seed=2)
     with pytest.raises(ValueError, match="pass out_features="):
@@ -171,12 +158,13 @@ def test_layer_refuses_per_point_extents_and_missing_query_features():
     with pytest.raises(ValueError, match="one scalar extent"):
         conv(f, inp, out, extents=torch.full((len(out),), 0.6, dtype=F64), out_features=h)
     nb = radius_search(inp, out, 0.3)
-    ref = reference.antisymmetric_conv(conv.kernel.detach(), f, h, inp, out, 0.6, lists(nb), conv.options)
+    ref = reference.antisymmetric_conv(conv.kernel.detach(), f, h, inp, out, 0.6, reference.neighbour_lists(nb),
+                                       conv.options)
     torch.testing.assert_close(conv(f, inp, out, out_features=h), ref, rtol=1e-10, atol=1e-12)
 
 
 def test_op_refuses_query_features_of_the_wrong_shape():
-    inp, out = scene()
+    inp, out = reference.ragged_scene(n_inp=30, n_out=20)
     nb = radius_search(inp, out, 0.3)
     geo = cconv_geometry(inp, out, 0.6, nb, ConvOptions())
     W, f = randn(4, 4, 4, 2, 2, seed=0), randn(len(inp), 2, seed=1)

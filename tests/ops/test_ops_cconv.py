@@ -19,23 +19,9 @@ ALL_OPTIONS = [ConvOptions((3, 4, 5), i, m, a, w, n)
                                                       (False, True))]
 
 
-def ragged_scene(seed=0, n_inp=40, n_out=25, dtype=F64):
-    """Random points, some queries far from every input point (empty rows)."""
-    g = torch.Generator().manual_seed(seed)
-    inp = torch.rand(n_inp, 3, generator=g, dtype=dtype)
-    out = torch.rand(n_out, 3, generator=g, dtype=dtype)
-    out[:3] += 5.0  # no neighbours
-    return inp, out
-
-
-def neighbour_lists(nb):
-    rs = nb.row_splits.tolist()
-    return [nb.index[rs[q]:rs[q + 1]].tolist() for q in range(len(rs) - 1)]
-
-
 @pytest.mark.parametrize("options", ALL_OPTIONS, ids=str)
 def test_values_match_reference_for_every_option(options):
-    inp, out = ragged_scene()
+    inp, out = reference.ragged_scene()
     extent = 0.6
     nb = radius_search(inp, out, extent / 2)
     assert (nb.counts == 0).any() and nb.counts.max() > 3
@@ -43,21 +29,21 @@ def test_values_match_reference_for_every_option(options):
     W = torch.randn(*options.kernel_size, 2, 3, generator=g, dtype=F64)
     f = torch.randn(inp.shape[0], 2, generator=g, dtype=F64)
     ours = cconv_apply(W, f, cconv_geometry(inp, out, extent, nb, options))
-    ref = reference.continuous_conv(W, f, inp, out, extent, neighbour_lists(nb), options)
+    ref = reference.continuous_conv(W, f, inp, out, extent, reference.neighbour_lists(nb), options)
     torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12)
     vec = cconv_apply(W, f, cconv_geometry(inp, out, extent, nb, options, backend="torch"), backend="torch")
     torch.testing.assert_close(vec, ref, rtol=1e-10, atol=1e-12)
 
 
 def test_per_query_extents_and_float32():
-    inp, out = ragged_scene(dtype=torch.float32)
+    inp, out = reference.ragged_scene(dtype=torch.float32)
     extents = torch.linspace(0.4, 0.8, out.shape[0])
     conv = ContinuousConv(2, 3, (4, 4, 4))
     f = torch.randn(inp.shape[0], 2)
     ours = conv(f, inp, out, extents=extents)
     nb = radius_search(inp, out, 0.4)
     lists = [[i for i in row if float(((inp[i] - out[q]) ** 2).sum()) <= (extents[q] / 2) ** 2]
-             for q, row in enumerate(neighbour_lists(nb))]
+             for q, row in enumerate(reference.neighbour_lists(nb))]
     ref = reference.continuous_conv(conv.kernel.detach().double(), f.double(), inp.double(), out.double(),
                                     extents.double(), lists, conv.options) + conv.bias.detach().double()
     torch.testing.assert_close(ours.double(), ref, rtol=1e-4, atol=1e-5)
@@ -65,7 +51,7 @@ def test_per_query_extents_and_float32():
 
 @pytest.mark.parametrize("options", [o for o in ALL_OPTIONS if o.align_corners], ids=str)
 def test_gradcheck_features_filters_positions_extents(options):
-    inp0, out0 = ragged_scene(seed=3, n_inp=14, n_out=9)
+    inp0, out0 = reference.ragged_scene(seed=3, n_inp=14, n_out=9)
     nb = radius_search(inp0, out0, 0.35)
     g = torch.Generator().manual_seed(4)
     W = torch.randn(*options.kernel_size, 2, 2, generator=g, dtype=F64, requires_grad=True)
@@ -83,13 +69,13 @@ def test_gradcheck_features_filters_positions_extents(options):
 @pytest.mark.parametrize("options", [ConvOptions(), ConvOptions((2, 3, 4), "nearest", "identity", False, "none", True)],
                          ids=str)
 def test_both_kernel_strategies_match_reference(cin, cout, options):
-    inp0, out0 = ragged_scene(seed=7, n_inp=14, n_out=9)
+    inp0, out0 = reference.ragged_scene(seed=7, n_inp=14, n_out=9)
     nb = radius_search(inp0, out0, 0.35)
     g = torch.Generator().manual_seed(8)
     W = torch.randn(*options.kernel_size, cin, cout, generator=g, dtype=F64, requires_grad=True)
     f = torch.randn(inp0.shape[0], cin, generator=g, dtype=F64, requires_grad=True)
     inp, out = inp0.clone().requires_grad_(), out0.clone().requires_grad_()
-    ref = reference.continuous_conv(W, f, inp0, out0, 0.7, neighbour_lists(nb), options)
+    ref = reference.continuous_conv(W, f, inp0, out0, 0.7, reference.neighbour_lists(nb), options)
     torch.testing.assert_close(cconv_apply(W, f, cconv_geometry(inp0, out0, 0.7, nb, options)), ref)
 
     def fn(W, f, inp, out):
@@ -99,7 +85,7 @@ def test_both_kernel_strategies_match_reference(cin, cout, options):
 
 
 def test_gradients_match_autograd_through_reference():
-    inp0, out0 = ragged_scene(seed=5, n_inp=20, n_out=10)
+    inp0, out0 = reference.ragged_scene(seed=5, n_inp=20, n_out=10)
     options = ConvOptions()
     nb = radius_search(inp0, out0, 0.3)
     W = torch.randn(4, 4, 4, 2, 2, dtype=F64)
@@ -111,7 +97,7 @@ def test_gradients_match_autograd_through_reference():
         if impl == "ours":
             y = cconv_apply(Wr, fr, cconv_geometry(inp, out, 0.6, nb, options))
         else:
-            y = reference.continuous_conv(Wr, fr, inp, out, 0.6, neighbour_lists(nb), options)
+            y = reference.continuous_conv(Wr, fr, inp, out, 0.6, reference.neighbour_lists(nb), options)
         (y * torch.arange(y.numel(), dtype=F64).view_as(y)).sum().backward()
         grads.append([inp.grad, out.grad, Wr.grad, fr.grad])
     for a, b in zip(*grads):
@@ -287,7 +273,7 @@ def conv_and_grads(impl, W, f, inp, out, extents, nb, options):
     """Output and the gradients of its weighted sum with respect to W, f, inp, out, extents."""
     leaves = [torch.as_tensor(t).detach().clone().requires_grad_() for t in (W, f, inp, out, extents)]
     if impl == "reference":
-        y = reference.continuous_conv(*leaves, neighbour_lists(nb), options)
+        y = reference.continuous_conv(*leaves, reference.neighbour_lists(nb), options)
     else:
         geometry = cconv_geometry(*leaves[2:], nb, options, backend=impl)
         y = cconv_apply(*leaves[:2], geometry, backend=impl)
@@ -426,7 +412,7 @@ def test_zero_neighbours_and_empty_sets_give_empty_or_zero_results():
 
 
 def test_shared_geometry_equals_per_layer_search():
-    inp, out = ragged_scene(dtype=torch.float32)
+    inp, out = reference.ragged_scene(dtype=torch.float32)
     conv = ContinuousConv(2, 4, extent=0.5)
     f = torch.randn(inp.shape[0], 2)
     geometry = cconv_geometry(inp, out, 0.5, radius_search(inp, out, 0.25), conv.options)
@@ -441,7 +427,7 @@ def test_shared_geometry_equals_per_layer_search():
     (dict(extents=torch.ones(3)), "one value per output point"),
 ])
 def test_bad_input_is_rejected_clearly(bad, message):
-    inp, out = ragged_scene(dtype=torch.float32)
+    inp, out = reference.ragged_scene(dtype=torch.float32)
     nb = radius_search(inp, out, 0.3)
     args = dict(filters=torch.zeros(4, 4, 4, 2, 3), features=torch.zeros(40, 2), extents=0.6)
     args.update(bad)
@@ -453,7 +439,7 @@ def test_bad_input_is_rejected_clearly(bad, message):
 def test_bad_options_and_neighbour_lists_are_rejected():
     with pytest.raises(ValueError, match="interpolation=.cubic. is not allowed"):
         ConvOptions(interpolation="cubic")
-    inp, out = ragged_scene(dtype=torch.float32)
+    inp, out = reference.ragged_scene(dtype=torch.float32)
     nb = radius_search(inp, out, 0.3)
     broken = Neighbors(nb.row_splits, nb.index + 1000, nb.sqdist)
     with pytest.raises(ValueError, match="out of range"):
@@ -465,7 +451,7 @@ def test_bad_options_and_neighbour_lists_are_rejected():
 
 @pytest.mark.parametrize("backend", ["compiled", "torch"])
 def test_a_geometry_applied_to_fewer_features_than_it_refers_to_is_rejected(backend):
-    inp, out = ragged_scene(dtype=torch.float32)
+    inp, out = reference.ragged_scene(dtype=torch.float32)
     geometry = cconv_geometry(inp, out, 0.6, radius_search(inp, out, 0.3), ConvOptions())
     too_few = torch.zeros(int(geometry.neighbors.index.max()), 2)  # the largest index is one past its end
     with pytest.raises((ValueError, RuntimeError), match="out of range|more input points"):
@@ -473,7 +459,7 @@ def test_a_geometry_applied_to_fewer_features_than_it_refers_to_is_rejected(back
 
 
 def test_opcheck_passes_for_every_op():
-    inp, out = ragged_scene(n_inp=12, n_out=6)
+    inp, out = reference.ragged_scene(n_inp=12, n_out=6)
     nb = radius_search(inp, out, 0.4)
     args = (inp.clone().requires_grad_(), out.clone().requires_grad_(), torch.tensor(0.8, dtype=F64), nb.index,
             nb.row_splits, [4, 4, 4], "linear", "ball_to_cube_volume_preserving", True, "poly6", False)

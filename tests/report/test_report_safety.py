@@ -7,12 +7,31 @@ from pipeline.errors import ConfigError, InUseError, UserInputError
 from pipeline.scenes.spec import SceneSpec
 
 
-@pytest.mark.xfail(reason="fails only after some other tests in the same xdist worker (an OmegaConf "
-                          "AssertionError composing the point's overrides); passes alone: under investigation",
-                   strict=False)
-def test_a_misspelt_sweep_override_is_refused_before_the_first_simulation(tmp_path, monkeypatch):
+@pytest.fixture
+def after_an_earlier_command():
+    """Hydra's HydraConfig as an earlier in-process `lfcc data ... surface_tension.method=he_2014` left
+    it: Hydra keeps a finished app's config until the next app replaces it."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+
+    from pipeline import config
+    from pipeline.paths import CONF_DIR
+
+    config.register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        earlier = compose("data", ["+effects=[surface_tension]", "scene.effects.surface_tension.method=he_2014"],
+                           return_hydra_config=True)
+    HydraConfig.instance().set_config(earlier)
+    yield
+    HydraConfig.instance().cfg = None
+
+
+@pytest.mark.parametrize("before", ["a fresh process", "after_an_earlier_command"])
+def test_a_misspelt_sweep_override_is_refused_before_the_first_simulation(tmp_path, monkeypatch, request, before):
     from pipeline.report import sweep
 
+    if before != "a fresh process":
+        request.getfixturevalue(before)
     store = tiny_store(tmp_path / "s.zarr", 5)
     spec = SceneSpec.from_dict(preset("drop_box"))
     monkeypatch.setattr(sweep, "sweep_scenes", lambda cfg, store: ([spec], {}))
@@ -77,6 +96,24 @@ def test_a_killed_or_shorter_sweep_rerun_never_leaves_the_last_runs_files_beside
     assert sorted(p.name for p in last.iterdir()) == ["accuracy_cost.md", "points.json"]
     assert (last / "accuracy_cost.md").read_text() == "this run\n"
     assert sorted(p.name for p in reports.iterdir()) == [".lfcc.lock", "report.md", "smoke"]
+
+
+def test_a_report_killed_while_writing_its_tables_leaves_no_report_md(tmp_path, monkeypatch):
+    from pipeline.report import stage, sweep
+
+    reports = tmp_path / "out" / "reports"
+    (reports / "smoke").mkdir(parents=True)
+    (reports / "smoke" / "points.json").write_text('{"sweep": "smoke", "points": []}')
+    (reports / "report.md").write_text("last report")
+    monkeypatch.setattr(sweep, "render", lambda out: {"accuracy_cost.md": "points"})
+
+    def killed(path, text, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(stage, "atomic_write_text", killed)
+    with pytest.raises(KeyboardInterrupt):
+        stage.run(composed("report", f"paths.root={tmp_path / 'out'}", "tracking=off"))
+    assert not (reports / "report.md").exists()
 
 
 def test_a_report_without_evaluated_runs_drops_the_last_reports_tables(tmp_path, monkeypatch):
