@@ -71,8 +71,8 @@ def run_worker(job: Path, spec: SceneSpec, solver: dict, key: str, timeout: floa
     code = proc.wait()
     timer.cancel()
     elapsed = time.monotonic() - start
-    if code == 0 and (job / "result.json").exists():
-        result = json.loads((job / "result.json").read_text())
+    result = read_result(job) if code == 0 else None
+    if result is not None:
         result["job_key"] = key
         atomic_write_text(job / "result.json", json.dumps(result, indent=1))
         return result

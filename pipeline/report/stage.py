@@ -1,7 +1,7 @@
 """`lfcc report`: Table 1 / Table 2 from the evaluated runs in MLflow (Markdown and LaTeX), the
 accuracy-cost table and plot of a sweep (`+sweep=accuracy_cost` runs it first), the stability
-suites' tables (`lfcc rollout +suite=...`) and Table 3 of each `lfcc estimate` run, under
-<reports>/ and as artifacts of the report's MLflow run.
+suites' tables (`lfcc rollout +suite=...`; side by side for models whose suites ran alike) and
+Table 3 of each `lfcc estimate` run, under <reports>/ and as artifacts of the report's MLflow run.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pipeline import locks, tracking
 from pipeline.groundtruth import effect_costs
 from pipeline.errors import UserInputError
 from pipeline.paths import Paths, atomic_write_text, fresh_folder, read_json
-from pipeline.report import paper_tables, sweep
+from pipeline.report import paper_tables, suites, sweep
 
 
 def finished(found) -> list[Path]:
@@ -25,12 +25,12 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
     paths = Paths.from_config(cfg.paths)
     dataset, evals = paper_tables.latest_evals(tracking.find_runs(cfg, "eval"), rcfg.dataset, rcfg.split)
     sweeps = finished(paths.reports.glob("*/points.json"))  # every sweep run so far
-    suites = finished(paths.rollouts.glob("*/*/stability.md"))  # `lfcc rollout +suite=...`: <model>/<suite>/
+    suite_tables = finished(paths.rollouts.glob("*/*/stability.md"))  # `lfcc rollout +suite=...`: <model>/<suite>/
     estimates = finished(paths.estimates.glob("*/*/table3.md"))  # `lfcc estimate`: <model>/<dataset>/
     missing = (f"no finished `lfcc eval` runs on {dataset or 'any data set'} ({rcfg.split} split) in "
                f"{tracking.tracking_uri(cfg.tracking, paths)}: evaluate a model first (`lfcc eval`), "
                f"or choose report.dataset=<name>-v<version>")
-    if not (evals or sweeps or suites or estimates):
+    if not (evals or sweeps or suite_tables or estimates):
         raise LookupError(missing)
     files, sections, extra = {}, [f"# lfcc report: {dataset or 'no evaluated data set'}, {rcfg.split} split"], []
     if evals:
@@ -61,8 +61,10 @@ def build(cfg) -> tuple[str, dict[str, str], list[Path]]:
                          f"Plot: {sweep_dir / 'scaling.png'}"]
         if "effects.md" in rendered:
             sections += ["", f"## Ground truth: cost per effect (sweep {name})", "", rendered["effects.md"]]
-    for table in [*suites, *estimates]:
+    for table in [*suite_tables, *estimates]:
         sections += ["", table.read_text().rstrip(), "", f"(from {table})"]
+    for heading, table in suites.comparisons([t.with_name("stability.json") for t in suite_tables]):
+        sections += ["", f"## {heading}", "", table]
     bench = paths.reports / "bench" / "groundtruth.json"  # `lfcc bench bench.target=groundtruth`
     if bench.exists():
         sections += ["", "## Ground truth: cost per effect (lfcc bench)", "",
@@ -81,8 +83,9 @@ def measure_sweep(cfg, tr, reports: Path) -> None:
 
 
 def write(reports: Path, text: str, files: dict[str, str]) -> None:
-    """The tables, then report.md last; Table 1/2 of an earlier report removed when this one has none."""
-    for name in set(paper_tables.FILES) - set(files):
+    """The tables, then report.md last. The last report's go first, so a report killed midway leaves no
+    report.md (visibly incomplete) and never one run's Table 1 beside another's Table 2."""
+    for name in {"report.md", *paper_tables.FILES, *files}:
         (reports / name).unlink(missing_ok=True)
     for name, body in files.items():
         atomic_write_text(reports / name, body + "\n")
@@ -92,9 +95,6 @@ def write(reports: Path, text: str, files: dict[str, str]) -> None:
 def run(cfg) -> Path:
     paths = Paths.from_config(cfg.paths)
     with locks.exclusive(paths.reports, "reports folder"), tracking.stage_run(cfg, "report") as tr:
-        # report.md goes first and comes back last (write): a report killed midway has none, visibly
-        # incomplete, rather than the last report's text beside this one's sweep or tables
-        (paths.reports / "report.md").unlink(missing_ok=True)
         if cfg.report.sweep:
             measure_sweep(cfg, tr, paths.reports)
         try:

@@ -269,9 +269,9 @@ def validate(spec: SceneSpec, max_particles: int = MAX_PARTICLES,
         if params.get("method") not in config.EFFECT_METHODS[name]:
             raise SpecError(f"{where}: {name} method {params.get('method')!r} is not one of "
                             f"{', '.join(config.EFFECT_METHODS[name])}")
-        bad = [k for k, v in params.items() if k != "method" and not (isinstance(v, (int, float)) and v >= 0)]
+        bad = [k for k, v in params.items() if k != "method" and not (_finite(v) and v >= 0)]
         if bad:
-            raise SpecError(f"{where}: {name} parameters {bad} must be numbers >= 0")
+            raise SpecError(f"{where}: {name} parameters {bad} must be finite numbers >= 0")
     if not (spec.bodies or spec.emitters):
         raise SpecError(f"{where}: no fluid bodies and no emitters")
     room = float(np.prod(np.subtract(*container.bounds()[::-1])))  # its bounding box: an upper bound

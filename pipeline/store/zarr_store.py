@@ -31,7 +31,7 @@ import zarr
 
 from pipeline import locks
 from pipeline.errors import UserInputError
-from pipeline.paths import atomic_write_text, rmtree_inside, safe_name, swap_in
+from pipeline.paths import atomic_write_text, read_json, rmtree_inside, safe_name, swap_in
 from pipeline.versions import versions
 
 FORMAT, VERSION = "lfcc.store", 1
@@ -247,9 +247,9 @@ class Store:
 
 def write_job(store: Store, spec, job: Path, result: dict, frames_per_chunk: int) -> None:
     """One finished ground-truth job (its .npy frames, spec and solver settings) into the store."""
+    rebuild = f"delete {job} and rerun `lfcc data`: the scene is simulated again"
+    solver, solver_scene = read_json(job / "solver.json", rebuild), read_json(job / "scene.json", rebuild)
     arrays = {name: np.load(job / f"{name}.npy") for name in TRAJECTORIES + STATIC}
-    solver = json.loads((job / "solver.json").read_text())
-    solver_scene = json.loads((job / "scene.json").read_text())
     attrs = {"spec": json.loads(spec.to_json()), "solver": solver, "solver_scene": solver_scene,
              "gravity": solver_scene["Configuration"]["gravitation"],
              "effects": spec.active_effects(), "stats": result, "versions": versions(), "seed": spec.seed,

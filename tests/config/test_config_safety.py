@@ -45,8 +45,9 @@ def test_a_suite_name_that_climbs_out_is_refused():
         config.validate(composed("rollout", "+suite=smoke", "rollout.suite.name=../../../escaped"))
 
 
-def test_bench_sizes_are_bounded():
-    with pytest.raises(ConfigError, match=r"bench.sizes=\[2000000000\]: \[2000000000\] above the limit of 1000000 "
+@pytest.mark.parametrize("key", ["sizes", "scale_sizes"])
+def test_bench_sizes_are_bounded(key):
+    with pytest.raises(ConfigError, match=rf"bench.{key}=\[2000000000\]: \[2000000000\] above the limit of 1000000 "
                                           r"particles \(bench.max_particles\)"):
-        config.validate(composed("bench", "bench.sizes=[2000000000]"))
-    config.validate(composed("bench", "bench.sizes=[2000000000]", "bench.max_particles=2000000000"))
+        config.validate(composed("bench", f"bench.{key}=[2000000000]"))
+    config.validate(composed("bench", f"bench.{key}=[2000000000]", "bench.max_particles=2000000000"))

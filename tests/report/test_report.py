@@ -118,3 +118,36 @@ def test_smoke_sweep_measures_both_kinds_and_plots(tiny_data, tmp_path):
     assert re.search(r"\| learned \| tiny \| 2 iterations \| [0-9.]+ \[", report)
     effects = json.loads((root / "reports" / "smoke" / "effects.json").read_text())["rows"]
     assert [r["status"] for r in effects] == ["ok"] * len(effects)
+
+
+def suite_file(root, model, cases, max_frames=200, guard=False):
+    """A stability.json as `lfcc rollout +suite=stability` writes it, with only what the report reads."""
+    folder = root / "rollouts" / model / ("stability-boundary_guard" if guard else "stability")
+    folder.mkdir(parents=True)
+    (folder / "stability.md").write_text(f"## Stability suite: {model}\n")
+    (folder / "stability.json").write_text(json.dumps({
+        "suite": "stability", "model": model, "title": model, "max_frames": max_frames,
+        "guards": {"max_speed": None, "boundary_guard": guard}, "cases": cases}))
+
+
+def case(scene, simulator="learned", failures=(), **figures):
+    return {"scene": scene, "simulator": simulator, "status": "fail" if failures else "pass", "ms_per_frame": 10.0,
+            "failures": [{"check": f} for f in failures], **figures}
+
+
+def test_stability_suites_of_two_models_run_alike_are_put_side_by_side(tmp_path):
+    from pipeline.report import stage
+    from conftest import composed
+
+    leak = {"left_total": 0.832, "leaving_frame": {"value": 0.83, "frame": 47}}
+    suite_file(tmp_path, "model-a", [case("drop", failures=["left_total", "leaving_frame"], **leak),
+                                     case("pair"), case("drop", simulator="groundtruth")])
+    suite_file(tmp_path, "model-b", [case("drop", failures=["energy_growth"],
+                                          energy_growth={"value": 0.24, "frame": 50}), case("pair")])
+    suite_file(tmp_path, "model-c", [case("drop")], max_frames=None)  # run otherwise: not beside them
+    text, _, _ = stage.build(composed("report", f"paths.root={tmp_path}", "tracking=off"))
+    table = text.split("## Stability suite stability side by side (at most 200 frames a scene; no guards)")[1]
+    assert "| scene | model-a | model-b |" in table
+    assert "| drop | **fail**: 83.2 % left; 83.0 % out (f47) | **fail**: energy +24 % (f50) |" in table
+    assert "| pair | pass | pass |" in table and "| **passed** | **1 of 2** | **1 of 2** |" in table
+    assert "model-c" not in table and text.count("side by side") == 1

@@ -98,22 +98,36 @@ def test_a_killed_or_shorter_sweep_rerun_never_leaves_the_last_runs_files_beside
     assert sorted(p.name for p in reports.iterdir()) == [".lfcc.lock", "report.md", "smoke"]
 
 
-def test_a_report_killed_while_writing_its_tables_leaves_no_report_md(tmp_path, monkeypatch):
-    from pipeline.report import stage, sweep
+def test_a_report_killed_while_writing_its_tables_leaves_no_report_md_and_no_mixed_tables(tmp_path, monkeypatch):
+    from pipeline.report import stage
+
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    for name in ("report.md", "table1.md", "table2.md"):
+        (reports / name).write_text("last report")
+    written = []
+
+    def killed_after_the_first(path, text, *args, **kwargs):
+        if written:
+            raise KeyboardInterrupt
+        written.append(path)
+        path.write_text(text)
+
+    monkeypatch.setattr(stage, "atomic_write_text", killed_after_the_first)
+    with pytest.raises(KeyboardInterrupt):
+        stage.write(reports, "new report", {"table1.md": "new", "table2.md": "new"})
+    assert sorted(p.name for p in reports.iterdir()) == [written[0].name]
+
+
+def test_a_refused_report_keeps_the_last_report(tmp_path):
+    from pipeline.report import stage
 
     reports = tmp_path / "out" / "reports"
-    (reports / "smoke").mkdir(parents=True)
-    (reports / "smoke" / "points.json").write_text('{"sweep": "smoke", "points": []}')
+    reports.mkdir(parents=True)
     (reports / "report.md").write_text("last report")
-    monkeypatch.setattr(sweep, "render", lambda out: {"accuracy_cost.md": "points"})
-
-    def killed(path, text, *args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(stage, "atomic_write_text", killed)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(UserInputError, match="no finished `lfcc eval` runs"):
         stage.run(composed("report", f"paths.root={tmp_path / 'out'}", "tracking=off"))
-    assert not (reports / "report.md").exists()
+    assert (reports / "report.md").read_text() == "last report"
 
 
 def test_a_report_without_evaluated_runs_drops_the_last_reports_tables(tmp_path, monkeypatch):

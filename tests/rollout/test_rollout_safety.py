@@ -102,3 +102,42 @@ def test_a_killed_or_shorter_rerun_never_leaves_old_frames_beside_a_new_summary_
     assert r.returncode == 0, r.stderr[-3000:]
     assert steps_and_frames() == (3, 4)  # a shorter rerun: its own frames only
     assert sorted(p.name for p in out.parent.iterdir()) == [".drop_box.lock", "drop_box"]
+
+
+class _Model:
+    """What run_suite reads of a loaded model (pipeline.model.checkpoint)."""
+    label, title, run_id, net = "m", "m", None, torch.nn.Linear(1, 1)
+
+
+def _suite_run(tmp_path, monkeypatch, run_case):
+    from pipeline.rollout import stability
+
+    cfg = composed("rollout", "+suite=smoke", f"paths.root={tmp_path}", "tracking=off",
+                   "rollout.suite.scenes=[particle_pair]", "rollout.suite.simulators=[learned]")
+    monkeypatch.setattr(stability, "run_case", run_case)
+    return stability.run_suite(cfg, _Model(), "m.pt", torch.device("cpu"), stability.suite_specs(cfg))
+
+
+def test_the_suite_refuses_a_folder_another_run_writes(tmp_path, monkeypatch, holder):
+    from pipeline.errors import InUseError
+
+    proc = holder(tmp_path / "rollouts" / "m", ".smoke.lock")
+    with pytest.raises(InUseError, match=rf"suite folder .*smoke is in use by pid {proc.pid}"):
+        _suite_run(tmp_path, monkeypatch, lambda *a: pytest.fail("a case ran"))
+
+
+def test_a_killed_suite_rerun_keeps_the_last_suites_files(tmp_path, monkeypatch):
+    last = tmp_path / "rollouts" / "m" / "smoke"
+    last.mkdir(parents=True)
+    (last / "stability.md").write_text("last run")
+
+    def killed(cfg, tm, net, device, ref, name, spec, simulator, thresholds, new):
+        (new / "png").mkdir()
+        (new / "png" / f"{name}.png").write_text("this run")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _suite_run(tmp_path, monkeypatch, killed)
+    assert sorted(p.name for p in last.iterdir()) == ["stability.md"]
+    assert (last / "stability.md").read_text() == "last run"
+    assert sorted(p.name for p in last.parent.iterdir()) == [".smoke.lock", "smoke"]  # no .smoke.new

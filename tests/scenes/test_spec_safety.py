@@ -121,6 +121,8 @@ SPEC_CASES = {
     "emitter after the end": ("emitters.0.start", 5.0, "emitter 0 starts at 5.0 s, outside the scene's 0-3 s"),
     "emitter before the start": ("emitters.0.start", -1.0, "emitter 0 starts at -1.0 s, outside"),
     "offset NaN": ("offset", [0.0, NAN, 0.0], "offset must be"),
+    "effect coefficient inf": ("effects", {"viscosity": {"method": "standard", "viscosity": INF}},
+                               r"viscosity parameters \['viscosity'\] must be finite numbers >= 0"),
 }
 
 

@@ -96,3 +96,17 @@ def test_train_and_eval_refuse_a_scene_that_changed_after_writing(tiny_data, tmp
         load_scene(copy, copy.scenes("test")[0], "cpu")
     good = copy.scenes("valid")[0]
     assert load_scene(copy, good, "cpu").num_frames == 11
+
+
+def test_a_truncated_job_file_is_named_with_how_to_rebuild_it(tmp_path):
+    from pipeline.scenes.spec import SceneSpec
+    from pipeline.store.zarr_store import write_job
+    from conftest import preset
+
+    job = tmp_path / "job"
+    job.mkdir()
+    (job / "solver.json").write_text('{"threads": 1, "cfl')  # a worker killed while writing it
+    (job / "scene.json").write_text("{}")
+    with pytest.raises(UserInputError, match=rf"{job}/solver.json cannot be read as JSON .*: delete {job} and rerun "
+                                             r"`lfcc data`"):
+        write_job(Store(tmp_path / "s.zarr"), SceneSpec.from_dict(preset("drop_box")), job, {}, 10)
