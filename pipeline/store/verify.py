@@ -1,6 +1,8 @@
 """`lfcc data verify`: check a store and name every problem found."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pipeline.scenes import containers
@@ -11,6 +13,10 @@ MAX_OUTSIDE = 0.01  # fraction of particles allowed outside the container (solve
 SPEC_KEYS = ("container", "particle_radius", "duration", "fps")  # what train and eval read of a scene's spec
 
 
+def _positive_finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
 def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str]:
     """What train or eval would fail on: a missing spec or spec key, an unknown container, no fps or gravity."""
     where = f"scene {scene_id}"
@@ -18,6 +24,8 @@ def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str
     if not isinstance(spec, dict):
         return [f"{where}: no scene spec attribute, which train and eval read: re-import it with `lfcc data import`"]
     problems = [f"{where}: its spec lacks {k!r}, which train and eval read" for k in SPEC_KEYS if k not in spec]
+    problems += [f"{where}: its spec's {k} is {spec[k]!r}, not a positive finite number: rebuild or re-import it"
+                 for k in SPEC_KEYS[1:] if k in spec and not _positive_finite(spec[k])]
     if spec.get("container", containers.IMPORTED) != containers.IMPORTED:
         try:
             containers.get(spec["container"])

@@ -191,3 +191,9 @@ def test_the_boundary_estimate_is_what_sampling_returns():
     assert 0.95 * estimate <= len(points) <= estimate
     with pytest.raises(SpecError, match=re.escape(f"about {estimate:.3g} boundary particles")):
         validate(spec, max_boundary_particles=estimate - 1)
+
+
+def test_boundary_samples_of_a_huge_obstacle_are_refused_before_sampling():
+    spec = SceneSpec.from_dict(changed(BASE, "obstacles.0.scale", 2000.0))
+    refused_before_allocating(lambda: validate(spec), r"boundary particles \(surface area / particle spacing\^2\), "
+                                                      r"over the limit of 10000000 \(scene.max_boundary_particles\)")

@@ -110,3 +110,13 @@ def test_a_truncated_job_file_is_named_with_how_to_rebuild_it(tmp_path):
     with pytest.raises(UserInputError, match=rf"{job}/solver.json cannot be read as JSON .*: delete {job} and rerun "
                                              r"`lfcc data`"):
         write_job(Store(tmp_path / "s.zarr"), SceneSpec.from_dict(preset("drop_box")), job, {}, 10)
+
+
+@pytest.mark.parametrize("radius", [-0.05, float("nan"), "0.025"])
+def test_verify_names_a_stored_particle_radius_that_is_not_positive_and_finite(radius):
+    from pipeline.store.verify import unreadable_for_training
+
+    spec = {"container": "box", "particle_radius": radius, "duration": 1.0, "fps": 50}
+    problems = unreadable_for_training({"spec": spec, "fps": 50, "gravity": [0, -9.81, 0]}, "s-0", 51)
+    assert problems == [f"scene s-0: its spec's particle_radius is {radius!r}, not a positive finite number: "
+                        "rebuild or re-import it"]
