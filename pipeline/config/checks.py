@@ -7,6 +7,11 @@ from typing import Any
 from pipeline.errors import ConfigError
 
 
+def finite_number(value) -> bool:
+    """A real number (not a bool, a string or None) that is neither NaN nor infinite: values read from JSON."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def choice(key: str, value: Any, allowed) -> None:
     if value not in allowed:
         raise ConfigError(f"{key}={value!r} is not allowed; choose one of: {', '.join(map(str, allowed))}")

@@ -51,11 +51,13 @@ def side_by_side(suites: list[dict]) -> str:
     rows = [[scene, *(verdict(by[scene]) if scene in by else "–" for by in cells)] for scene in scenes]
     passed = [sum(c["status"] == "pass" for c in by.values()) for by in cells]
     rows.append(["**passed**", *(f"**{p} of {len(by)}**" for p, by in zip(passed, cells))])
-    rows.append(["learned ms/frame (median over cases)",
-                 *(tables.fmt(statistics.median(times), 1) if (times := [c["ms_per_frame"] for c in by.values()
-                                                                          if "ms_per_frame" in c]) else None
-                   for by in cells)])
+    rows.append(["learned ms/frame (median over cases)", *(_median_ms(by.values()) for by in cells)])
     return tables.markdown(["scene", *(s["title"] or s["model"] for s in suites)], rows)
+
+
+def _median_ms(cases) -> str:
+    times = [c["ms_per_frame"] for c in cases if "ms_per_frame" in c]  # cases that ran (not n/a)
+    return tables.fmt(statistics.median(times) if times else None, 1)
 
 
 def _alike(suite: dict) -> tuple:

@@ -10,6 +10,7 @@ from typing import Any, Optional
 import numpy as np
 
 from pipeline import config
+from pipeline.config.checks import finite_number
 from pipeline.errors import SpecError
 from pipeline.paths import atomic_write_text, safe_name
 from pipeline.scenes import domain, shapes
@@ -184,16 +185,12 @@ def viscosity_coefficient(spec: dict) -> float:
     return float((spec.get("effects", {}).get("viscosity") or {}).get("coefficient", 0.0))
 
 
-def _finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _finite_positive(value) -> bool:
-    return _finite(value) and value > 0
+    return finite_number(value) and value > 0
 
 
 def _finite_vector(value) -> bool:
-    return isinstance(value, (list, tuple)) and len(value) == 3 and all(map(_finite, value))
+    return isinstance(value, (list, tuple)) and len(value) == 3 and all(map(finite_number, value))
 
 
 def _is_rotation(value) -> bool:
@@ -269,7 +266,7 @@ def validate(spec: SceneSpec, max_particles: int = MAX_PARTICLES,
         if params.get("method") not in config.EFFECT_METHODS[name]:
             raise SpecError(f"{where}: {name} method {params.get('method')!r} is not one of "
                             f"{', '.join(config.EFFECT_METHODS[name])}")
-        bad = [k for k, v in params.items() if k != "method" and not (_finite(v) and v >= 0)]
+        bad = [k for k, v in params.items() if k != "method" and not (finite_number(v) and v >= 0)]
         if bad:
             raise SpecError(f"{where}: {name} parameters {bad} must be finite numbers >= 0")
     if not (spec.bodies or spec.emitters):
@@ -324,7 +321,7 @@ def _validate_emitters(spec: SceneSpec, fluid_domain, max_particles: int) -> int
         if e.shape not in EMITTER_SHAPES:
             raise SpecError(f"{where}: emitter {i} shape {e.shape!r} is not one of {', '.join(EMITTER_SHAPES)}")
         numbers = {"size": e.size, "speed": e.speed, "start": e.start, "rate": e.rate, "stop": e.stop}
-        bad = [k for k, v in numbers.items() if not (_finite(v) or (v is None and k in ("rate", "stop")))]
+        bad = [k for k, v in numbers.items() if not (finite_number(v) or (v is None and k in ("rate", "stop")))]
         if bad:
             raise SpecError(f"{where}: emitter {i} {bad[0]} must be a finite number"
                             f"{' or null' if bad[0] in ('rate', 'stop') else ''}, got {numbers[bad[0]]!r}")

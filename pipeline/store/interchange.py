@@ -27,6 +27,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from pipeline.config import DatasetConfig
+from pipeline.config.checks import finite_number
 from pipeline.errors import UserInputError
 from pipeline.paths import atomic_file, atomic_write_text, safe_name
 from pipeline.scenes import containers
@@ -318,10 +319,6 @@ def check_trajectory(arrays: dict[str, np.ndarray], where: str) -> None:
         raise UserInputError(f"{where}: no fluid particles (particle_type {FLUID}): nothing to import")
 
 
-def _finite_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def read_metadata(in_dir: Path) -> dict:
     """metadata.json of a LagrangeBench data set, refused where lfcc cannot represent it."""
     path = in_dir / "metadata.json"
@@ -337,19 +334,19 @@ def read_metadata(in_dir: Path) -> dict:
         raise InterchangeError(f"{path} lacks {', '.join(missing)}: lfcc needs them for the frame rate "
                                "(dt * write_every) and the particle radius (dx / 2)")
     dt, write_every = meta["dt"], meta.get("write_every", 1)
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and dt > 0):
+    if not (finite_number(dt) and dt > 0):
         raise InterchangeError(f"{path}: dt={dt!r} must be the solver's time step in seconds, a finite number > 0")
     if isinstance(write_every, bool) or not isinstance(write_every, int) or write_every < 1:
         raise InterchangeError(f"{path}: write_every={write_every!r} must be a whole number of steps >= 1")
-    if not _finite_number(meta["dx"]) or meta["dx"] <= 0:
+    if not finite_number(meta["dx"]) or meta["dx"] <= 0:
         raise InterchangeError(f"{path}: dx={meta['dx']!r} must be the particle spacing in metres, a finite "
                                "number > 0 (lfcc's particle radius is dx / 2)")
-    if "g_ext_magnitude" in meta and not _finite_number(meta["g_ext_magnitude"]):
+    if "g_ext_magnitude" in meta and not finite_number(meta["g_ext_magnitude"]):
         raise InterchangeError(f"{path}: g_ext_magnitude={meta['g_ext_magnitude']!r} must be a finite number "
                                "(m/s^2 along -y)")
     for key in ("lfcc_offset", "lfcc_gravity"):
         value = meta.get(key, [0.0, 0.0, 0.0])
-        if not (isinstance(value, list) and len(value) == 3 and all(map(_finite_number, value))):
+        if not (isinstance(value, list) and len(value) == 3 and all(map(finite_number, value))):
             raise InterchangeError(f"{path}: {key}={value!r} must be [x, y, z] of finite numbers (as `lfcc data "
                                    f"export` writes it), or absent")
     if isinstance(meta["dim"], bool) or not isinstance(meta["dim"], int):

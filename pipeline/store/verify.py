@@ -1,20 +1,15 @@
 """`lfcc data verify`: check a store and name every problem found."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from pipeline.config.checks import finite_number
 from pipeline.scenes import containers
 from pipeline.store.zarr_store import (STATIC, TRAJECTORIES, Store, StoreError, checksum_problem, expected_shapes,
                                        step_constants)
 
 MAX_OUTSIDE = 0.01  # fraction of particles allowed outside the container (solver leakage)
 SPEC_KEYS = ("container", "particle_radius", "duration", "fps")  # what train and eval read of a scene's spec
-
-
-def _positive_finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
 
 
 def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str]:
@@ -25,7 +20,7 @@ def unreadable_for_training(attrs: dict, scene_id: str, frames: int) -> list[str
         return [f"{where}: no scene spec attribute, which train and eval read: re-import it with `lfcc data import`"]
     problems = [f"{where}: its spec lacks {k!r}, which train and eval read" for k in SPEC_KEYS if k not in spec]
     problems += [f"{where}: its spec's {k} is {spec[k]!r}, not a positive finite number: rebuild or re-import it"
-                 for k in SPEC_KEYS[1:] if k in spec and not _positive_finite(spec[k])]
+                 for k in SPEC_KEYS[1:] if k in spec and not (finite_number(spec[k]) and spec[k] > 0)]
     if spec.get("container", containers.IMPORTED) != containers.IMPORTED:
         try:
             containers.get(spec["container"])
