@@ -12,6 +12,7 @@ import statistics
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tables, tracking
@@ -22,6 +23,7 @@ from pipeline.store.scene import load_scene
 from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import atomic_write_text, eval_dir
+from pipeline.scenes.sampling import dataset_plan
 from pipeline.store.zarr_store import Store
 
 BASELINES = ("baseline", "baseline_end")
@@ -50,6 +52,23 @@ def check_radius(tm: TrainedModel, store: Store, split: str) -> None:
                              f"of {store.path} have particle radius {', '.join(f'{r:g}' for r in other)}: evaluate "
                              f"a model trained on them (`lfcc train model.particle_radius={other[0]:g}` with this "
                              "dataset.store)")
+
+
+def trained_on(tm: TrainedModel, store: Store, scene_ids: list[str]) -> list[str]:
+    """The scenes among scene_ids drawn from the seed of one of the model's training scenes: a scene's seed comes
+    from its data set's dataset.seed and its index over all splits, so two data sets of one seed share scenes
+    (paper_cpu's first training scenes are a seed-0 test set's first test scenes, run for another duration)."""
+    dataset = tm.config.get("dataset")
+    if not isinstance(dataset, dict) or "seed" not in dataset:
+        return []  # the published weights: trained elsewhere
+    seeds = {seed for _, split, seed, _ in dataset_plan(OmegaConf.create(dataset)) if split == "train"}
+    return [sid for sid in scene_ids if store.open_scene(sid).attrs.get("seed") in seeds]
+
+
+def held_out_warning(seen: list[str], label: str) -> str:
+    return (f"warning: {len(seen)} of these scenes ({', '.join(seen[:3])}{' ...' if len(seen) > 3 else ''}) share the "
+            f"seed of a scene {label} trained on, so they are not held out: build test scenes under another "
+            "dataset.seed (dataset=paper_test16 is the 16-s set held out from paper_cpu)")
 
 
 def _mean(values) -> float | None:
@@ -181,14 +200,17 @@ def run(cfg) -> Path:
     tm, checkpoint = load_model(cfg, cfg.eval.checkpoint)
     store, scene_ids = test_scenes(cfg)
     check_radius(tm, store, cfg.eval.split)
+    seen = trained_on(tm, store, scene_ids)
     dataset = store.label
     out = eval_dir(cfg, dataset, tm.label, cfg.eval.split)
     device = torch_device(cfg.eval.device, "eval.device")
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
             "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": checkpoint, "lfcc.device": str(device),
-            "lfcc.threads": torch.get_num_threads()}
+            "lfcc.threads": torch.get_num_threads(), "lfcc.held_out": str(not seen).lower()}
     with tracking.stage_run(cfg, "eval", run_name=f"eval-{tm.label}", parent_run_id=tm.run_id, tags=tags) as tr:
         result, text = evaluate(cfg, tm, checkpoint, store, scene_ids, device, tr)
+        result["meta"]["trained_on"] = seen
+        text = f"{text}\n\n{held_out_warning(seen, tm.label)}" if seen else text
         files = write_outputs(out, result, text)
         for f in files:
             tr.log_artifact(f, "eval")

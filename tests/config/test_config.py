@@ -64,6 +64,8 @@ EXPERIMENTS = {
     "demo": (["dataset=demo", "train=demo"], {"tracking.run_name": "demo"}),
     "paper_cpu": (["dataset=paper_cpu"], {"train.iterations": 3600, "train.validate_every": 300,
                                           "tracking.run_name": "paper_cpu"}),
+    "paper_cpu_rest": (["dataset=paper_cpu_rest"], {"train.iterations": 3600, "train.validate_every": 300,
+                                                    "train.input_noise": 0.0005, "tracking.run_name": "paper_cpu_rest"}),
     "viscosity_small": (["dataset=viscosity_small", "train=paper"], {
         "model.use_viscosity": True, "train.iterations": 5000, "train.batch_size": 2, "train.checkpoint_every": 500,
         "train.validate_every": 500, "train.shuffle_buffer": 256, "tracking.run_name": "viscosity_small"}),
@@ -75,7 +77,7 @@ def changed(cfg, base) -> dict:
     return {k: v for k, v in new.items() if old.get(k, object()) != v}
 
 
-def test_the_experiments_are_the_ten_listed():
+def test_the_experiments_are_the_eleven_listed():
     assert sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
 
 

@@ -181,6 +181,7 @@ def test_lfcc_eval_end_to_end_logs_with_the_models_run(evaluated):
     assert s["scenes"] == 1 and s["n1_mm"] > 0 and s["n2_mm"] > 0 and s["end_n1_mm"] > 0
     assert s["inference_ms"] > 0 and s["nns_ms"] > 0 and s["rollout_step_ms"] > 0
     assert result["meta"]["threads"] >= 1 and result["meta"]["device"] == "cpu"
+    assert result["meta"]["trained_on"] == [] and "not held out" not in stdout  # its test split is its own
     frames = store.manifest()["scenes"][store.scenes("test")[0]]["frames"]
     assert len((folder / "rollout.csv").read_text().splitlines()) == frames  # header + frames 1 .. F-1
     state = torch.load(tiny_checkpoint(out), weights_only=True)
@@ -190,6 +191,7 @@ def test_lfcc_eval_end_to_end_logs_with_the_models_run(evaluated):
     assert model_run.data.metrics["eval_test_n1_mm"] == pytest.approx(s["n1_mm"])
     evals = client.search_runs([model_run.info.experiment_id], "tags.`lfcc.stage` = 'eval'")
     assert len(evals) == 1 and evals[0].data.tags["mlflow.parentRunId"] == state["run_id"]
+    assert evals[0].data.tags["lfcc.held_out"] == "true"
     assert evals[0].data.metrics["n2_mm"] == pytest.approx(s["n2_mm"])
 
 
