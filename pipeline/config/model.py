@@ -8,6 +8,7 @@ from pipeline.errors import ConfigError
 from pipeline.ops.options import ConvOptions, check_antisymmetric
 
 _CONV = ConvOptions()  # the convolution keys' defaults and checks are ConvOptions' own
+ANTISYMMETRIC = ("antisymmetric", "antisymmetric_walls")  # model.conv values whose fluid pairs cancel
 
 
 @dataclass
@@ -18,8 +19,10 @@ class ModelConfig:
     name: str = "cconv"  # cconv | pcnn
     # The last layer (the position correction): the paper's continuous convolution with its dense branch, or
     # DMCF's antisymmetric one (Prantzos & Thuerey 2022) alone, whose pairs cancel, so the correction of a
-    # fluid sums to zero (its momentum is conserved). What was learned: a checkpoint keeps its kind.
-    conv: str = "cconv"  # cconv | antisymmetric
+    # fluid sums to zero (its momentum is conserved); or that one plus a wall term (antisymmetric_walls): a
+    # convolution of the walls and a dense branch that act only on particles with a wall in reach, so the
+    # walls can push the fluid while a fluid away from them still conserves. A checkpoint keeps its kind.
+    conv: str = "cconv"  # cconv | antisymmetric | antisymmetric_walls
     kernel_size: list[int] = field(default_factory=lambda: list(_CONV.kernel_size))
     channels: list[int] = field(default_factory=lambda: [32, 64, 64, 3])
     particle_radius: float = 0.025
@@ -44,16 +47,16 @@ class ModelConfig:
         choice("model.precision", self.precision, ("fp32", "bf16"))
         if self.chunk_queries < 0:
             raise ConfigError(f"model.chunk_queries={self.chunk_queries} must be >= 0 (0: no chunking)")
-        choice("model.conv", self.conv, ("cconv", "antisymmetric"))
+        choice("model.conv", self.conv, ("cconv", *ANTISYMMETRIC))
         options = self.conv_options()
-        if self.conv == "antisymmetric":
+        if self.conv in ANTISYMMETRIC:
             if self.name != "cconv":
-                raise ConfigError(f"model.conv=antisymmetric is a layer of the continuous-convolution network; "
+                raise ConfigError(f"model.conv={self.conv} is a layer of the continuous-convolution network; "
                                   f"model.name={self.name} has none (use model.name=cconv)")
             try:
                 check_antisymmetric(options)
             except ValueError as e:
-                raise ConfigError(f"model.conv=antisymmetric: model.{e}") from None
+                raise ConfigError(f"model.conv={self.conv}: model.{e}") from None
         if len(self.channels) != 4 or min(self.channels) < 1 or self.channels[-1] != 3:
             raise ConfigError(f"model.channels={self.channels} must be four widths >= 1 ending in 3")
         positive("model.particle_radius", self.particle_radius)

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from pipeline.config import ModelConfig
+from pipeline.config.model import ANTISYMMETRIC
 from pipeline.ops import (ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search,
                           with_tap_order)
 
@@ -121,15 +122,22 @@ class CConvNet(nn.Module):
         self.dense0_fluid = xavier_linear(fluid_in, c0)
         self.conv1, self.dense1 = conv(3 * c0, c1), xavier_linear(3 * c0, c1)
         self.conv2, self.dense2 = conv(c1, c2), xavier_linear(c1, c2)
-        if config.conv == "antisymmetric":
+        if config.conv in ANTISYMMETRIC:
             if conv_factory is not None:
-                raise ValueError("model.conv=antisymmetric runs on lfcc's ContinuousConv; it takes no conv_factory")
+                raise ValueError(f"model.conv={config.conv} runs on lfcc's ContinuousConv; it takes no conv_factory")
             # DMCF's last layer: the antisymmetric convolution alone. Its pair (i, j) adds minus what (j, i) adds,
             # so the correction sums to zero over the fluid; a bias or the dense branch would add a term of each
             # particle's own that nothing cancels, so neither is there. It runs fp32 under model.precision=bf16
             # too, as the plain layer does on its features-first path (csrc/cconv/cconv.h).
             self.conv3 = ContinuousConv(c2, c3, extent=config.extent, bias=False, backend=backend,
                                         antisymmetric=True, **asdict(self.options))
+            if config.conv == "antisymmetric_walls":
+                # the walls' push, which a sum that cancels cannot give: a convolution of the wall normals and
+                # a dense branch of the particle's own features, both zero for a particle with no wall in reach
+                # (no bias), so a fluid away from the walls still conserves its momentum
+                self.conv3_walls = ContinuousConv(3, c3, extent=config.extent, bias=False, backend=backend,
+                                                  precision=config.precision, **asdict(self.options))
+                self.dense3_walls = xavier_linear(c2, c3)
         else:
             self.conv3, self.dense3 = conv(c2, c3), xavier_linear(c2, c3)
 
@@ -169,7 +177,12 @@ class CConvNet(nn.Module):
         if h2.shape == h1.shape:
             h2 = h2 + h1
         a2 = torch.relu(h2)
-        if self.config.conv == "antisymmetric":  # the query particles' own features are a2 too: h = f
-            return convolve(self.conv3, a2, pos, pos, g.fluid, out_feats=a2) / 128
+        if self.config.conv in ANTISYMMETRIC:  # the query particles' own features are a2 too: h = f
+            h3 = convolve(self.conv3, a2, pos, pos, g.fluid, out_feats=a2)
+            if self.config.conv == "antisymmetric_walls":
+                near_wall = (g.boundary.neighbors.counts > 0).to(a2.dtype).unsqueeze(1)
+                walls = convolve(self.conv3_walls, box_normals, box, pos, g.boundary)
+                h3 = h3 + walls + near_wall * self.dense3_walls(a2)
+            return h3 / 128
         h3 = convolve(self.conv3, a2, pos, pos, g.fluid) + self.dense3(a2)
         return h3 / 128

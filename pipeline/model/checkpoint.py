@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 
 from pipeline import tracking
 from pipeline.config import ModelConfig
+from pipeline.config.model import ANTISYMMETRIC
 from pipeline.config.renamed import current_names
 from pipeline.errors import UserInputError
 from pipeline.model.dlf_weights import dlf_state
@@ -105,8 +106,11 @@ REFETCH = "the file is damaged: fetch the reference's weights again"
 
 
 def _conv_kind(weights: dict) -> str:
-    """model.conv of the network a state_dict is of: the antisymmetric last layer has no dense branch."""
-    return "cconv" if "dense3.weight" in weights else "antisymmetric"
+    """model.conv of the network a state_dict is of: the antisymmetric last layer has no dense branch, its wall
+    term has its own."""
+    if "dense3.weight" in weights:
+        return "cconv"
+    return "antisymmetric_walls" if "dense3_walls.weight" in weights else "antisymmetric"
 
 
 def load_weights(net: torch.nn.Module, weights: dict, path: Path, remedy: str = RETRAIN) -> None:
@@ -200,14 +204,14 @@ def resolve_checkpoint(cfg, ref: str | None) -> Path:
 
 
 def _check_conv_asked(cfg, net, path) -> None:
-    """model.conv=antisymmetric on the command line with a model of the paper's last layer: refused, since a
+    """model.conv=antisymmetric[_walls] on the command line with a model of another last layer: refused, since a
     checkpoint runs as the network it was trained as (its stored config), which would silently not conserve.
     (model.conv's default, cconv, asks nothing: an antisymmetric checkpoint runs as one.)"""
     model = cfg.get("model") if cfg is not None else None
     asked = model.get("conv", "cconv") if model is not None else "cconv"
-    if asked == "antisymmetric" and net.config.conv != asked:
-        raise CheckpointError(f"{path}: model.conv=antisymmetric, but this is a model.conv={net.config.conv} "
-                              f"network: train one with `lfcc train model.conv=antisymmetric` or leave model.conv out")
+    if asked in ANTISYMMETRIC and net.config.conv != asked:
+        raise CheckpointError(f"{path}: model.conv={asked}, but this is a model.conv={net.config.conv} "
+                              f"network: train one with `lfcc train model.conv={asked}` or leave model.conv out")
 
 
 def load_model(cfg, ref: str | None) -> tuple[TrainedModel, str]:
