@@ -12,18 +12,17 @@ import statistics
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from pipeline import tables, tracking
 from pipeline.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
+from pipeline.evaluate.held_out import held_out_warning, trained_on
 from pipeline.store.scene import load_scene
 from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
 from pipeline.paths import atomic_write_text, eval_dir
-from pipeline.scenes.sampling import dataset_plan
 from pipeline.store.zarr_store import Store
 
 BASELINES = ("baseline", "baseline_end")
@@ -52,23 +51,6 @@ def check_radius(tm: TrainedModel, store: Store, split: str) -> None:
                              f"of {store.path} have particle radius {', '.join(f'{r:g}' for r in other)}: evaluate "
                              f"a model trained on them (`lfcc train model.particle_radius={other[0]:g}` with this "
                              "dataset.store)")
-
-
-def trained_on(tm: TrainedModel, store: Store, scene_ids: list[str]) -> list[str]:
-    """The scenes among scene_ids drawn from the seed of one of the model's training scenes: a scene's seed comes
-    from its data set's dataset.seed and its index over all splits, so two data sets of one seed share scenes
-    (paper_cpu's first training scenes are a seed-0 test set's first test scenes, run for another duration)."""
-    dataset = tm.config.get("dataset")
-    if not isinstance(dataset, dict) or "seed" not in dataset:
-        return []  # the published weights: trained elsewhere
-    seeds = {seed for _, split, seed, _ in dataset_plan(OmegaConf.create(dataset)) if split == "train"}
-    return [sid for sid in scene_ids if store.open_scene(sid).attrs.get("seed") in seeds]
-
-
-def held_out_warning(seen: list[str], label: str) -> str:
-    return (f"warning: {len(seen)} of these scenes ({', '.join(seen[:3])}{' ...' if len(seen) > 3 else ''}) share the "
-            f"seed of a scene {label} trained on, so they are not held out: build test scenes under another "
-            "dataset.seed (dataset=paper_test16 is the 16-s set held out from paper_cpu)")
 
 
 def _mean(values) -> float | None:

@@ -35,6 +35,7 @@ from pipeline.groundtruth import effect_costs
 from pipeline.timing import machine
 from pipeline import config
 from pipeline.config import ConfigError, ModelConfig, SolverConfig
+from pipeline.evaluate.held_out import held_out_warning
 from pipeline.evaluate.protocol import stride_frames
 from pipeline.groundtruth.jobs import simulate
 from pipeline.model.checkpoint import model_label
@@ -247,7 +248,7 @@ def learned_point(cfg, label: str, overrides: list[str], shared: list[str], ref_
         "time_range_ms": [min(t["inference_range_ms"][0] for t in timing), max(t["inference_range_ms"][1] for t in timing)],
         "threads": meta["threads"], "device": meta["device"], "parameters": meta["parameters"],
         "iterations": meta["iteration"], "title": meta.get("title"), "checkpoint": meta["checkpoint"],
-        "scenes": [p["scene"] for p in result["per_scene"]]}
+        "scenes": [p["scene"] for p in result["per_scene"]], "trained_on": meta.get("trained_on", [])}
 
 
 def reference_path(store: Store) -> Path:
@@ -322,6 +323,8 @@ def run_sweep(cfg, tr, out: Path) -> Path:
         points.append(learned_point(cfg, label, list(overrides), shared, ref_store, jobs / "logs"))
     for p in points:
         print(f"  {p['kind']:8s} {p['label']:28s} {p.get('status')}")
+        if p.get("trained_on"):
+            print(f"    {held_out_warning(p['trained_on'], p['label'])}")
         if p.get("status") == "ok" and p.get("time_ms") is not None:
             tr.log_metrics({f"{p['kind']}.{p['label']}.time_ms": p["time_ms"],
                             f"{p['kind']}.{p['label']}.n2_mm": p["errors"]["n2_mm"]["mean"]})

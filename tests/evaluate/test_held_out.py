@@ -1,7 +1,7 @@
 """`lfcc eval` names the test scenes that share a seed with a scene the model trained on (not held out)."""
 import numpy as np
 
-from pipeline.evaluate.stage import held_out_warning, trained_on
+from pipeline.evaluate.held_out import held_out_warning, trained_on
 from pipeline.model.checkpoint import TrainedModel
 from pipeline.scenes.sampling import dataset_plan
 from pipeline.store.zarr_store import Store
