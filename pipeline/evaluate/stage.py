@@ -18,7 +18,7 @@ from pipeline import tables, tracking
 from pipeline.timing import machine
 from pipeline.errors import UserInputError
 from pipeline.evaluate import protocol
-from pipeline.evaluate.held_out import held_out_warning, trained_on
+from pipeline.evaluate.held_out import held_out_tag, held_out_warning, trained_on
 from pipeline.store.scene import load_scene
 from pipeline.model.checkpoint import TrainedModel, load_model
 from pipeline.model.factory import torch_device
@@ -188,7 +188,7 @@ def run(cfg) -> Path:
     device = torch_device(cfg.eval.device, "eval.device")
     tags = {"lfcc.model": tm.label, "lfcc.dataset": dataset, "lfcc.split": cfg.eval.split,
             "lfcc.model_run_id": tm.run_id or "", "lfcc.checkpoint": checkpoint, "lfcc.device": str(device),
-            "lfcc.threads": torch.get_num_threads(), "lfcc.held_out": str(not seen).lower()}
+            "lfcc.threads": torch.get_num_threads(), "lfcc.held_out": held_out_tag(seen)}
     with tracking.stage_run(cfg, "eval", run_name=f"eval-{tm.label}", parent_run_id=tm.run_id, tags=tags) as tr:
         result, text = evaluate(cfg, tm, checkpoint, store, scene_ids, device, tr)
         result["meta"]["trained_on"] = seen

@@ -59,10 +59,11 @@ def test_correction_of_a_closed_fluid_sums_to_zero(dtype, conv):
     assert float(plain.sum(0).abs().max()) > 1e-2 * float(plain.abs().sum(0).max())
 
 
+@pytest.mark.parametrize("walls", [False, True])
 @pytest.mark.parametrize("conv", ["antisymmetric", "antisymmetric_walls"])
-def test_chunked_frame_is_the_whole_frame(conv):
-    whole = correction(conv, torch.float64, walls=True)
-    torch.testing.assert_close(correction(conv, torch.float64, walls=True, chunk_queries=100), whole)
+def test_chunked_frame_is_the_whole_frame(conv, walls):
+    whole = correction(conv, torch.float64, walls=walls)
+    torch.testing.assert_close(correction(conv, torch.float64, walls=walls, chunk_queries=100), whole)
 
 
 def test_only_the_wall_term_can_push_the_fluid_and_only_where_a_wall_is_in_reach():
@@ -76,11 +77,15 @@ def test_only_the_wall_term_can_push_the_fluid_and_only_where_a_wall_is_in_reach
         assert float(dx.sum(0).abs().max()) > 1e-3 * float(dx.abs().sum(0).max())  # the walls push
         near = net.geometry(inputs[0], inputs[2]).boundary.neighbors.counts > 0
         assert 0 < int(near.sum()) < near.numel()
-        for p in (net.conv3_walls.kernel, net.dense3_walls.weight, net.dense3_walls.bias):
-            p.zero_()
-        without = net(*inputs)
-    torch.testing.assert_close(dx[~near], without[~near], rtol=0, atol=0)  # far from the wall: the term is 0
-    assert float((dx[near] - without[near]).abs().min()) > 0
+        for part in ((net.conv3_walls.kernel,), (net.dense3_walls.weight, net.dense3_walls.bias)):
+            kept = [p.clone() for p in part]
+            for p in part:
+                p.zero_()
+            without = net(*inputs)  # each part of the term counts near a wall, and nowhere else
+            torch.testing.assert_close(dx[~near], without[~near], rtol=0, atol=0)
+            assert float((dx[near] - without[near]).abs().max()) > 1e-6
+            for p, k in zip(part, kept):
+                p.copy_(k)
 
 
 def test_last_layer_has_no_bias_or_dense_branch_and_learns_through_positions():
