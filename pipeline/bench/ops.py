@@ -24,6 +24,7 @@ import pipeline
 from pipeline import tables, tracking
 from pipeline.timing import fit_power_law, interleaved_medians_ms, machine, median_ms, timings_ms, write_results
 from pipeline.config import ModelConfig
+from pipeline.config.model import ANTISYMMETRIC
 from pipeline.model.cconv_net import CConvNet, StepGeometry
 from pipeline.ops import Geometry, Neighbors, _ext, cconv_apply, cconv_geometry, radius_search
 from pipeline.ops.cconv import bf16_supported
@@ -231,8 +232,8 @@ def bench_size(n_fluid: int, repeats: int, warmup: int, with_open3d: bool, with_
             dx, dx16 = net(pos, vel, box, normals), bf16_net(pos, vel, box, normals)
         row["bf16_max_diff_rel"] = float((dx16 - dx).abs().max() / dx.abs().max())
     fwd_bwd = {"ours": frame_fb(net, False), "ours_with_position_grads": frame_fb(net, True),
-               # model.conv=antisymmetric, as it trains (position gradients on): what conservation costs
-               "ours_antisymmetric": frame_fb(CConvNet(ModelConfig(conv="antisymmetric")), True)}
+               # model.conv=antisymmetric[_walls], as they train (position gradients on): what conservation costs
+               **{f"ours_{conv}": frame_fb(CConvNet(ModelConfig(conv=conv)), True) for conv in ANTISYMMETRIC}}
     if with_reference:
         ref_net = CConvNet(backend="torch")
         ref_net.load_state_dict(net.state_dict())
@@ -284,12 +285,13 @@ def markdown(rows: list[dict]) -> str:
     frames = tables.markdown(
         ["fluid", "boundary", "threads", "search ours / O3D / torch (ms)", "frame fwd ours / O3D / torch (ms)",
          "frame fwd+bwd ours / ours+pos / O3D (ms)", "fwd ratio", "fwd+bwd ratio", "search ratio",
-         "antisymmetric / cconv fwd+bwd (+pos)"],
+         "antisymmetric / +walls over cconv fwd+bwd (+pos)"],
         [[r["fluid"], r["boundary"], r["threads"], times(r["search_ms"], "ours", "open3d", "torch"),
           times(r["frame_forward_ms"], "ours", "open3d", "torch"),
           times(r["frame_fwd_bwd_ms"], "ours", "ours_with_position_grads", "open3d"),
           ratio3(ratio(r, "frame_forward_ms")), ratio3(ratio(r, "frame_fwd_bwd_ms")), ratio3(ratio(r, "search_ms")),
-          ratio3(ratio(r, "frame_fwd_bwd_ms", "ours_antisymmetric", "ours_with_position_grads"))]
+          " / ".join(ratio3(ratio(r, "frame_fwd_bwd_ms", f"ours_{conv}", "ours_with_position_grads"))
+                     for conv in ANTISYMMETRIC)]
          for r in rows])
     layers = tables.markdown(
         ["fluid", "layer", "shape", "fwd ours / O3D / torch (ms)", "fwd+bwd ours / O3D (ms)"],

@@ -70,13 +70,15 @@ def test_one_ops_row_times_every_layer_and_path(monkeypatch, native_bf16):
     assert set(row["gemm_floor_ms"]) == set(ops.precisions()) and all(v > 0 for v in row["gemm_floor_ms"].values())
     assert row["bf16_native"] is native_bf16 and ("bf16_max_diff_rel" in row) is native_bf16
     assert 0 <= row.get("bf16_max_diff_rel", 0) < 1e-2
-    assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads", "ours_antisymmetric"}
+    assert set(row["frame_fwd_bwd_ms"]) == {"ours", "ours_with_position_grads", "ours_antisymmetric",
+                                            "ours_antisymmetric_walls"}
     assert set(row["layers"]) == set(ops.LAYERS) and row["layers"]["conv1"]["shape"] == "96->64"
     assert all(v > 0 for d in (row["search_ms"], row["frame_forward_ms"]) for v in d.values())
     table = ops.markdown([row])
     frames = table.splitlines()[2]
     fb = row["frame_fwd_bwd_ms"]
-    anti = f"{fb['ours_antisymmetric'] / fb['ours_with_position_grads']:.3f}"
+    anti = " / ".join(f"{fb[f'ours_{conv}'] / fb['ours_with_position_grads']:.3f}"
+                      for conv in ("antisymmetric", "antisymmetric_walls"))
     assert frames.startswith(f"| 40 | {row['boundary']} | ") and frames.endswith(f"| – | – | – | {anti} |")  # no O3D
     assert f"{row['search_ms']['ours']:.1f} / – / {row['search_ms']['torch']:.1f}" in frames
     assert table.count("| 40 | conv") == len(ops.LAYERS)
