@@ -12,8 +12,9 @@ from pipeline.scenes.sampling import dataset_plan
 from pipeline.store.zarr_store import Store, StoreError
 
 
-def stored_seeds(store: Store, scene_ids: list[str]) -> set[int]:
-    return {seed for sid in scene_ids if (seed := store.open_scene(sid).attrs.get("seed")) is not None}
+def scene_seeds(store: Store, scene_ids: list[str]) -> dict[str, int | None]:
+    """Each scene's stored seed (None for an imported scene, which has none)."""
+    return {sid: store.open_scene(sid).attrs.get("seed") for sid in scene_ids}
 
 
 def training_seeds(tm: TrainedModel) -> set[int] | None:
@@ -26,7 +27,7 @@ def training_seeds(tm: TrainedModel) -> set[int] | None:
     if dataset.get("store") and Path(dataset["store"]).exists():
         try:
             store = Store(dataset["store"])
-            return stored_seeds(store, store.scenes("train")) or None
+            return set(scene_seeds(store, store.scenes("train")).values()) - {None} or None
         except StoreError:
             pass
     if "seed" not in dataset:
@@ -38,9 +39,12 @@ def trained_on(tm: TrainedModel, store: Store, scene_ids: list[str]) -> list[str
     """The scenes among scene_ids drawn from the seed of one of the model's training scenes; None where that
     cannot be known (no training seeds, or test scenes with no seed)."""
     seeds = training_seeds(tm)
-    if seeds is None or not stored_seeds(store, scene_ids):
+    if seeds is None:
         return None
-    return [sid for sid in scene_ids if store.open_scene(sid).attrs.get("seed") in seeds]
+    tested = scene_seeds(store, scene_ids)
+    if all(seed is None for seed in tested.values()):
+        return None
+    return [sid for sid, seed in tested.items() if seed in seeds]
 
 
 def held_out_tag(seen: list[str] | None) -> str:

@@ -240,16 +240,16 @@ def test_lfcc_eval_takes_published_weights_as_dlf_and_scores_them_as_their_own_c
     assert theirs["meta"]["trained_on"] is None  # trained elsewhere: neither held out nor not
 
 
-def test_lfcc_eval_names_the_scenes_a_model_trained_on(evaluated):
+def test_lfcc_eval_names_the_scenes_a_model_trained_on(evaluated, tmp_path):
     out, store, _ = evaluated
-    r = run_lfcc("eval", f"dataset.store={store.path}", "dataset.name=tiny", "eval.split=train",
-                 "eval.timing_repeats=1", "eval.max_scenes=2", root=out)
+    r = run_lfcc("eval", f"dataset.store={store.path}", f"eval.checkpoint={tiny_checkpoint(out)}", "eval.split=train",
+                 "eval.timing_repeats=1", "eval.max_scenes=2", root=tmp_path)  # the shared root's runs stay as they are
     assert r.returncode == 0, r.stderr[-3000:]
     trained = store.scenes("train")[:2]
     assert f"2 of these scenes ({', '.join(trained)}) were drawn from the seed of a scene default trained on" in r.stdout
-    result = json.loads((out / "eval" / "demo-v1" / "default" / "train" / "metrics.json").read_text())
-    assert result["meta"]["trained_on"] == trained
-    assert "not held out" in (out / "eval" / "demo-v1" / "default" / "train" / "tables.md").read_text()
+    folder = tmp_path / "eval" / "demo-v1" / "default" / "train"
+    assert json.loads((folder / "metrics.json").read_text())["meta"]["trained_on"] == trained
+    assert "not held out" in (folder / "tables.md").read_text()
 
 
 def test_lfcc_eval_refuses_a_wrong_dlf_file(tiny_data, tmp_path):

@@ -1,5 +1,5 @@
 """`lfcc eval` names the test scenes that share a seed with a scene the model trained on (not held out)."""
-import numpy as np
+from conftest import tiny_arrays
 
 from pipeline.evaluate.held_out import held_out_tag, held_out_warning, trained_on
 from pipeline.model.checkpoint import TrainedModel
@@ -12,11 +12,9 @@ TRAINED_ON = {"name": "small", "seed": 0, "num_train": 3, "num_valid": 1, "num_t
 
 def store_of_seeds(path, seeds: dict[str, int | None], split: str = "test") -> Store:
     store = Store(path).create("tested", 1)
-    arrays = {"positions": np.zeros((4, 2, 3)), "velocities": np.zeros((4, 2, 3)), "density": np.zeros((4, 2)),
-              "boundary_points": np.ones((3, 3)), "boundary_normals": np.ones((3, 3))}
     for sid, seed in seeds.items():
         attrs = {"fps": 50, "gravity": [0, -9.81, 0]} | ({} if seed is None else {"seed": seed})
-        store.write_scene(sid, split, arrays, attrs, 4)
+        store.write_scene(sid, split, tiny_arrays(4), attrs, 4)
     return store
 
 
