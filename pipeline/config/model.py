@@ -33,6 +33,10 @@ class ModelConfig:
     window: str = _CONV.window
     normalize: bool = _CONV.normalize
     use_viscosity: bool = False
+    # the frame interval as an input feature (dt / 0.02 s, 1 at the paper's 50 Hz), so that one network steps
+    # at several intervals: trained on clips at several frame strides (train.frame_strides) of a store with a
+    # high frame rate, it can split a fast frame into sub-steps (rollout.substep_fraction)
+    time_step_input: bool = False
     pcnn_hidden: int = 32
     # How inference runs, not what was learned (RUNTIME_KEYS: a checkpoint's stored values give way to the
     # command line's). bf16: the convolutions' GEMMs on bf16 operands, fp32 accumulation (fp32 where the CPU

@@ -79,6 +79,11 @@ class RolloutConfig:
     max_speed: Optional[float] = None  # clamp (m/s), off by default
     max_correction: Optional[float] = None  # clamp of the network's correction (m per step), off by default
     boundary_guard: bool = False  # particles that cross a wall are put back inside (counted per frame), off by default
+    # sub-stepping, off (None) by default: a frame is split into k learned steps of dt / k when its fastest
+    # particle would move more than this fraction of the filter radius in one (k the fewest that keep it under,
+    # at most max_substeps); needs a model that takes its time step as an input (model.time_step_input)
+    substep_fraction: Optional[float] = None
+    max_substeps: int = 4
     # a viscosity model's input nu set at test time (Fig. 6): one value, or one per fluid body; None: the scene's
     viscosity: Optional[list[float]] = None
     suite: Optional[SuiteConfig] = None
@@ -91,7 +96,8 @@ class RolloutConfig:
         positive("rollout.gif_fps", self.gif_fps)
         if self.frames is not None:
             positive("rollout.frames", self.frames)
-        for key in ("max_speed", "max_correction"):
+        positive("rollout.max_substeps", self.max_substeps)
+        for key in ("max_speed", "max_correction", "substep_fraction"):
             if getattr(self, key) is not None:
                 positive(f"rollout.{key}", getattr(self, key))
         if self.viscosity is not None:

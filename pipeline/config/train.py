@@ -1,9 +1,10 @@
 """train: the training recipe (conf/train/paper.yaml is these defaults, cpu.yaml the CPU recipe)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pipeline.config.checks import choice, positive
+from pipeline.errors import ConfigError
 
 
 @dataclass
@@ -21,6 +22,10 @@ class TrainConfig:
     # learned steps per training clip, each from the last one's prediction, the loss the mean over all of
     # them (the paper's 2); a clip then spans horizon + 1 frames
     horizon: int = 2
+    # frames between a clip's steps, one drawn per clip from this list: [1] steps at the store's frame
+    # interval (the paper); [1, 2, 4] on a 200-Hz store trains steps of 5, 10 and 20 ms (needs
+    # model.time_step_input=true, so the network knows which)
+    frame_strides: list[int] = field(default_factory=lambda: [1])
     # m: GNS input noise (pipeline/train/noise.py): each clip's x^n moved by delta and v^n by delta / dt,
     # delta ~ N(0, input_noise^2) per particle and axis, its targets by delta; 0: the paper's clean inputs
     input_noise: float = 0.0
@@ -44,4 +49,9 @@ class TrainConfig:
                     "checkpoint_every", "validate_every", "validate_clips", "shuffle_buffer", "horizon"):
             positive(f"train.{key}", getattr(self, key))
         positive("train.input_noise", self.input_noise, strict=False)
+        if not self.frame_strides or len(set(self.frame_strides)) != len(self.frame_strides):
+            raise ConfigError(f"train.frame_strides={list(self.frame_strides)} must list distinct strides >= 1, "
+                              f"e.g. [1] (the store's frame interval) or [1, 2, 4]")
+        for stride in self.frame_strides:
+            positive("train.frame_strides", stride)
         positive("train.num_workers", self.num_workers, strict=False)

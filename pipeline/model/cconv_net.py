@@ -19,6 +19,8 @@ from pipeline.config.model import ANTISYMMETRIC
 from pipeline.ops import (ContinuousConv, ConvOptions, Geometry, Neighbors, cconv_geometry, radius_search,
                           with_tap_order)
 
+REFERENCE_DT = 0.02  # s: the paper's frame interval, where the time-step input is 1
+
 
 class NeighborCounts(NamedTuple):
     counts: torch.Tensor  # [M] int64, what a step reports of a chunked search (Neighbors.counts)
@@ -114,7 +116,7 @@ class CConvNet(nn.Module):
         self.config, self.backend = config, backend
         self.options = config.conv_options()
         c0, c1, c2, c3 = config.channels
-        fluid_in = 5 if config.use_viscosity else 4
+        fluid_in = 4 + config.use_viscosity + config.time_step_input
         conv = conv_factory or (lambda cin, cout: ContinuousConv(cin, cout, extent=config.extent, backend=backend,
                                                                  precision=config.precision, **asdict(self.options)))
         self.conv0_obstacle = conv(3, c0)
@@ -159,13 +161,19 @@ class CConvNet(nn.Module):
             fluid = with_tap_order(fluid, opts)
         return StepGeometry(fluid, cconv_geometry(box, pos, self.config.extent, nb_box, opts, self.backend))
 
-    def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None):
+    def forward(self, pos, vel, box, box_normals, viscosity=None, geometry: StepGeometry | None = None,
+                dt: float | None = None):
+        """dt: the step's interval, an input of a network with model.time_step_input (others ignore it)."""
         g = geometry or self.geometry(pos, box)
         feats = [torch.ones_like(pos[:, :1]), vel]
         if self.config.use_viscosity:
             if viscosity is None:
                 raise ValueError("this network takes viscosity as an input feature: pass viscosity=")
             feats.append(torch.as_tensor(viscosity, dtype=pos.dtype, device=pos.device).expand(pos.shape[0], 1))
+        if self.config.time_step_input:
+            if dt is None:
+                raise ValueError("this network takes its time step as an input feature: pass dt=")
+            feats.append(torch.full_like(pos[:, :1], float(dt) / REFERENCE_DT))
         f = torch.cat(feats, dim=1)
         h0 = torch.cat([convolve(self.conv0_obstacle, box_normals, box, pos, g.boundary),
                         convolve(self.conv0_fluid, f, pos, pos, g.fluid),

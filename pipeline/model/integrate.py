@@ -29,7 +29,8 @@ def step(net, pos, vel, box, box_normals, viscosity, dt: float, gravity, positio
     else:
         pos_star_net = pos_star
     geometry = net.geometry(pos_star_net, box)
-    delta = net(pos_star_net, vel_star, box, box_normals, viscosity, geometry=geometry)
+    timed = {"dt": dt} if net.config.time_step_input else {}  # a network that takes its step as an input
+    delta = net(pos_star_net, vel_star, box, box_normals, viscosity, geometry=geometry, **timed)
     new_pos, new_vel = correct(pos, pos_star, delta, dt)
     return new_pos, new_vel, geometry.fluid.neighbors.counts
 

@@ -52,7 +52,14 @@ def side_by_side(suites: list[dict]) -> str:
     passed = [sum(c["status"] == "pass" for c in by.values()) for by in cells]
     rows.append(["**passed**", *(f"**{p} of {len(by)}**" for p, by in zip(passed, cells))])
     rows.append(["learned ms/frame (median over cases)", *(_median_ms(by.values()) for by in cells)])
-    return tables.markdown(["scene", *(s["title"] or s["model"] for s in suites)], rows)
+    return tables.markdown(["scene", *(column_title(s) for s in suites)], rows)
+
+
+def column_title(suite: dict) -> str:
+    """The model's title, and its sub-stepping where the suite ran with it."""
+    split = suite.get("substeps")
+    name = suite["title"] or suite["model"]
+    return name if not split else f"{name}, sub-steps (at most {split['most']}, {split['fraction']:g} of the radius)"
 
 
 def _median_ms(cases) -> str:

@@ -43,7 +43,8 @@ class Measures:
                "left_total": len(self.ever_left) / max(self.seen, 1),
                "max_speed": float(speed.max()), "fastest": int(f.ids[speed.argmax()]) if len(f.ids) else -1,
                "ke": float(0.5 * (speed.astype(np.float64) ** 2).mean()) if len(f.ids) else 0.0,
-               "energy": self._energy(f), "step_ms": 1000 * f.step_s, "guarded": f.guarded, "newly_left": newly}
+               "energy": self._energy(f), "step_ms": 1000 * f.step_s, "guarded": f.guarded, "substeps": f.substeps,
+               "newly_left": newly}
         if f.index == 0:
             self.start = f.pos.astype(np.float64)[np.argsort(f.ids)]
         row |= self._drift(f)
@@ -120,4 +121,7 @@ def summarize(rows: list[dict], nonfinite=None) -> dict:
         "guarded": {"total": sum(r["guarded"] for r in rows), "max": max(r["guarded"] for r in rows),
                     "frames": sum(r["guarded"] > 0 for r in rows)},
         "ms_per_frame": float(np.median(steps)) if steps else None,
+        "substeps": {"total": sum(r["substeps"] for r in rows[1:]),
+                     "max": max((r["substeps"] for r in rows[1:]), default=0),
+                     "frames_split": sum(r["substeps"] > 1 for r in rows[1:])},
     }

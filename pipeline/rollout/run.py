@@ -2,7 +2,8 @@
 
 A scene is a SceneSpec JSON or a preset name (conf/rollout/scenes/); `roll` steps it, measures every
 frame, and exports and renders it where asked. The guards (rollout.max_speed, max_correction,
-boundary_guard) are one Guards value, built from the rollout config in one place.
+boundary_guard) are one Guards value, and sub-stepping (rollout.substep_fraction, max_substeps) one
+Substeps value or None, each built from the rollout config in one place.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from pipeline.paths import CONF_DIR
 from pipeline.rollout.export import Exporter
 from pipeline.rollout.measure import Measures, summarize
 from pipeline.rollout.render import Film, Renderer, view_bounds
-from pipeline.rollout.simulate import Frame, Guards, Rollout
+from pipeline.rollout.simulate import Frame, Guards, Rollout, Substeps
 from pipeline.rollout.viewer import Viewer
 from pipeline.rollout.writer import Writer
 from pipeline.scenes.spec import SceneSpec, validate
@@ -63,16 +64,26 @@ def guards(rcfg) -> Guards:
     return Guards(rcfg.max_speed, rcfg.max_correction, rcfg.boundary_guard)
 
 
+def substeps(rcfg) -> Substeps | None:
+    return None if rcfg.substep_fraction is None else Substeps(rcfg.substep_fraction, rcfg.max_substeps)
+
+
 def guard_settings(rcfg) -> dict:
     """The guards as the records of a run state them."""
     return asdict(guards(rcfg))
+
+
+def substep_settings(rcfg) -> dict | None:
+    """The sub-stepping as the records of a run state it (None: off)."""
+    split = substeps(rcfg)
+    return None if split is None else asdict(split)
 
 
 def roll(net, spec: SceneSpec, device, rcfg, steps: int, out: Path | None = None, title: str = "",
          keep: bool = False, density_every: int = 1) -> Result:
     """Roll out `steps` frames; a non-finite state ends it early and is returned, not raised. Exports and
     pictures are written by a Writer beside the simulation, every rcfg.render_every-th frame drawn."""
-    sim = Rollout(net, spec, device, guards(rcfg), rcfg.domain_box, rcfg.viscosity)
+    sim = Rollout(net, spec, device, guards(rcfg), rcfg.domain_box, rcfg.viscosity, substeps(rcfg))
     measures = Measures(sim.domain, spec.particle_radius, density_every)
     exporter = Exporter(out, list(rcfg.export), rcfg.npz_layout) if out is not None and rcfg.export else None
     film = (Film(Renderer(sim.domain.meshes(), view_bounds(spec), spec.particle_radius, title), out, rcfg.gif_fps)

@@ -1,6 +1,7 @@
 """The learned simulator on any scene spec: the step of training and eval, plus emitters, removal and guards.
 
-Every frame: one `integrate.step` of the fluid particles present (dt = 1 / fps), a check
+Every frame: one `integrate.step` of the fluid particles present (dt = 1 / fps; with sub-stepping, k steps of
+dt / k when the fastest particle would otherwise move too far in one, `Substeps`), a check
 that every position and velocity is finite (else NonFiniteState names the frame and the
 particles), the optional clamps, the optional boundary guard (particles that crossed the
 container's surface or entered an obstacle are put back inside), removal of the particles
@@ -10,6 +11,7 @@ their id (initial order, then order of emission) through removals.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass
 from typing import Iterator
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 
 from pipeline.errors import NonFiniteState, UserInputError
-from pipeline.model.integrate import step
+from pipeline.model.integrate import finite, step
 from pipeline.rollout.emitters import Nozzles
 from pipeline.scenes.spec import SceneSpec, viscosity_coefficient
 from pipeline.scenes.world import GRAVITY
@@ -26,6 +28,7 @@ from pipeline.scenes.world import GRAVITY
 SHOWN_IDS = 10  # particle ids named in a message
 GUARD_OFFSET = 0.5  # particle radii inside the surface a guarded particle is put (on it, it counts as outside)
 GUARD_PASSES = 8  # projections per frame: one per wall crossed, more in the acute corners of slanted floors
+GRAVITY_NORM = float(np.linalg.norm(GRAVITY))
 
 
 @dataclass
@@ -35,6 +38,22 @@ class Guards:
     max_speed: float | None = None  # m/s
     max_correction: float | None = None  # m per step, the network's Δx
     boundary_guard: bool = False  # put particles that crossed a wall back inside, their into-wall velocity removed
+
+
+@dataclass
+class Substeps:
+    """A frame split into k learned steps of dt / k when the fastest particle would move more than `fraction`
+    of the filter radius in one step of dt: k the fewest that keep it under (at most `most`). The network must
+    take its time step as an input (model.time_step_input), trained at those intervals."""
+
+    fraction: float
+    most: int = 4
+
+    def count(self, vel: torch.Tensor, dt: float, reach: float) -> int:
+        """Sub-steps for a frame of dt from velocities vel: its fastest particle's speed after a frame of gravity
+        bounds how far any particle goes in it."""
+        speed = float(vel.norm(dim=1).max()) + GRAVITY_NORM * dt if len(vel) else 0.0
+        return max(1, min(self.most, math.ceil(speed * dt / (self.fraction * reach))))
 
 
 @dataclass
@@ -48,6 +67,7 @@ class Frame:
     removed: np.ndarray  # ids removed at this frame
     step_s: float  # wall time of the learned step that made this frame (0 for frame 0)
     guarded: int = 0  # particles the boundary guard put back inside at this frame
+    substeps: int = 1  # learned steps that made this frame (Substeps)
 
 
 def name_ids(ids) -> str:
@@ -132,8 +152,12 @@ class BoundaryGuard:
 
 class Rollout:
     def __init__(self, net, spec: SceneSpec, device, guards: Guards = Guards(), domain_box=None,
-                 viscosity: list[float] | None = None):
-        self.spec, self.device, self.guards = spec, torch.device(device), guards
+                 viscosity: list[float] | None = None, substeps: Substeps | None = None):
+        self.spec, self.device, self.guards, self.substeps = spec, torch.device(device), guards, substeps
+        if substeps is not None and not net.config.time_step_input:
+            raise UserInputError("rollout.substep_fraction needs a model that takes its time step as an input "
+                                 "(model.time_step_input=true, e.g. +experiment=paper_cpu_substeps); this one "
+                                 "steps only at its training interval: leave rollout.substep_fraction unset")
         self.net = net if guards.max_correction is None else _ClampedCorrection(net, guards.max_correction)
         self.domain = spec.domain()
         points, normals = self.domain.boundary_particles(spec.particle_radius, spec.seed)
@@ -169,6 +193,16 @@ class Rollout:
                                  f"(t = {k * self.dt:.3f} s) for {len(which)} of {len(ids)} particles: ids "
                                  f"{name_ids(which)}", k, [int(i) for i in which])
 
+    def _step(self, pos: torch.Tensor, vel: torch.Tensor, nu: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """One frame of k learned steps of dt / k: (positions, velocities, k); it stops after a non-finite step."""
+        k = 1 if self.substeps is None else self.substeps.count(vel, self.dt, 0.5 * self.net.config.extent)
+        for _ in range(k):
+            pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self._viscosity(nu), dt=self.dt / k,
+                               gravity=GRAVITY, position_gradients=True)
+            if not finite(pos, vel):
+                break
+        return pos, vel, k
+
     @torch.no_grad()
     def frames(self, steps: int | None = None) -> Iterator[Frame]:
         """Frame 0 (the initial state and what the emitters add at t = 0), then one frame per step."""
@@ -182,10 +216,9 @@ class Rollout:
         next_id = len(ids)
         yield Frame(0, 0.0, pos.cpu().numpy(), vel.cpu().numpy(), ids, len(new_pos), ids[:0], 0.0)
         for k in range(1, steps + 1):
-            t0 = time.perf_counter()
+            t0, substeps = time.perf_counter(), 0
             if len(pos):
-                pos, vel, _ = step(self.net, pos, vel, self.box, self.box_normals, self._viscosity(nu), dt=self.dt,
-                                   gravity=GRAVITY, position_gradients=True)
+                pos, vel, substeps = self._step(pos, vel, nu)
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
             step_s = time.perf_counter() - t0
@@ -205,4 +238,4 @@ class Rollout:
             next_id += len(new_pos)
             if gone.any() or len(new_pos) or guarded.any():
                 pos, vel = torch.from_numpy(p).to(self.device), torch.from_numpy(v).to(self.device)
-            yield Frame(k, k * self.dt, p, v, ids, len(new_pos), removed, step_s, int(guarded.sum()))
+            yield Frame(k, k * self.dt, p, v, ids, len(new_pos), removed, step_s, int(guarded.sum()), substeps)

@@ -31,7 +31,7 @@ from pipeline.rollout.measure import MM, Measures, speed_bound, summarize
 from pipeline.rollout import viewer
 from pipeline.rollout.render import Renderer, speed_scale, view_bounds
 from pipeline.rollout.simulate import Frame, name_ids
-from pipeline.rollout.run import guard_settings, load_scene, roll
+from pipeline.rollout.run import guard_settings, load_scene, roll, substep_settings
 from pipeline.scenes.spec import SceneSpec
 
 HEADERS = ["scene", "simulator", "result", "frames", "particles", "first non-finite", "left (total %)",
@@ -231,7 +231,9 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
     """The suite on `specs` (suite_specs)."""
     rcfg, scfg = cfg.rollout, cfg.rollout.suite
     thresholds = {k: {"value": float(t.value), "reason": t.reason} for k, t in scfg.thresholds.items()}
-    label = scfg.name + ("-boundary_guard" if rcfg.boundary_guard else "")  # guard on and off kept side by side
+    # guard and sub-stepping on and off kept side by side
+    label = (scfg.name + ("-boundary_guard" if rcfg.boundary_guard else "")
+             + ("-substeps" if rcfg.substep_fraction is not None else ""))
     out = Paths.from_config(cfg.paths).rollouts / tm.label / label
     net = tm.net.to(device)
     cases, pictures, viewers, side_s = [], [], [], {s: 0.0 for s in scfg.simulators}
@@ -270,8 +272,8 @@ def run_suite(cfg, tm, source: str, device, specs: dict[str, SceneSpec]) -> Path
         timing = {s: round(v, 1) for s, v in side_s.items()}
         result = {"suite": scfg.name, "model": tm.label, "title": tm.title, "checkpoint": source,
                   "machine": machine(), "device": str(device), "max_frames": scfg.max_frames,
-                  "guards": guard_settings(rcfg), "thresholds": thresholds, "side_wall_s": timing, "cases": cases,
-                  "twins": twins}
+                  "guards": guard_settings(rcfg), "substeps": substep_settings(rcfg), "thresholds": thresholds,
+                  "side_wall_s": timing, "cases": cases, "twins": twins}
         atomic_write_text(new / "stability.md", text)
         atomic_write_text(new / "stability.json", json.dumps(result, indent=1, allow_nan=True))
         for f in [new / "stability.md", new / "stability.json", *pictures, *viewers]:

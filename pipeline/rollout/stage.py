@@ -21,7 +21,7 @@ from pipeline.locks import output_folder
 from pipeline.paths import Paths, atomic_write_text, rollout_dir
 from pipeline.rollout import stability
 from pipeline.rollout.measure import csv_rows
-from pipeline.rollout.run import guard_settings, load_scene, roll
+from pipeline.rollout.run import guard_settings, load_scene, roll, substep_settings
 from pipeline.scenes.spec import SceneSpec
 
 CURVES = ("particles", "removed_total", "left_total", "max_speed", "ke", "energy")
@@ -40,7 +40,9 @@ def summary_text(spec: SceneSpec, title: str, s: dict) -> str:
             ["compression mean (max)", peak(s["compression_mean"], " %", 100)],
             ["drift (mm, mean over particles)", peak(s["drift_mm"])],
             ["guarded by the boundary guard (total, max per frame)", f"{s['guarded']['total']}, {s['guarded']['max']}"],
-            ["learned step (ms/frame)", tables.fmt(s["ms_per_frame"])]]
+            ["learned step (ms/frame)", tables.fmt(s["ms_per_frame"])],
+            ["learned steps (total; frames split, most in one)",
+             f"{s['substeps']['total']}; {s['substeps']['frames_split']}, {s['substeps']['max']}"]]
     return f"{title} on {spec.scene_id}\n" + tables.markdown(["measure", "value"], rows)
 
 
@@ -56,7 +58,7 @@ def rollout_one(cfg, spec: SceneSpec, tm, source: str, device) -> Path:
         result = roll(tm.net.to(device), spec, device, rcfg, steps, new, f"{tm.title} on {spec.scene_id}")
         meta = {**machine(), "device": str(device), "model": tm.label, "title": tm.title, "checkpoint": source,
                 "scene": spec.scene_id, "steps": steps, "wall_s": result.wall_s,
-                "guards": guard_settings(rcfg), "viscosity": None if rcfg.viscosity is None else list(rcfg.viscosity)}
+                "guards": guard_settings(rcfg), "substeps": substep_settings(rcfg), "viscosity": None if rcfg.viscosity is None else list(rcfg.viscosity)}
         spec.save(new / "scene.json")
         atomic_write_text(new / "frames.csv", tables.to_csv(csv_rows(result.rows)))
         atomic_write_text(new / "summary.json", json.dumps({"summary": result.summary, "meta": meta}, indent=1))

@@ -1,4 +1,5 @@
-"""Training clips from the store: a clip is frames (n, n+1, n+2) of one scene plus its boundary.
+"""Training clips from the store: a clip is frames (n, n+1, n+2) of one scene plus its boundary, or at a
+frame stride s, frames (n, n+s, n+2s), whose step is s frame intervals.
 
 A map-style dataset whose keys are (clip index, rotation angle): `order(epoch)` lists an
 epoch's keys in the order training takes them (clips read in scene order, chunk-friendly,
@@ -6,8 +7,8 @@ into a shuffle buffer and drawn from it at random, each with a random angle abou
 (seed, epoch) alone, so a DataLoader's workers only load what the main process names and any
 number of workers gives the same samples in the same order. Each process (each worker) opens
 the store itself. Samples are rotated about y (positions, velocities, boundary points, normals
-and gravity alike). Each sample carries its scene's frame interval `dt` and `gravity`, which the
-step integrates with.
+and gravity alike). Each sample carries its step's interval `dt` (the scene's frame interval times the
+clip's stride) and `gravity`, which the step integrates with.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from pipeline.store.zarr_store import Store, StoreError, step_constants
 class Clip:
     scene_id: str
     frame: int  # n, its first: a clip of 3 is frames n, n+1, n+2
+    stride: int = 1  # frames between its steps: n, n+s, n+2s
 
 
 Key = tuple[int, float | None]  # (index into ClipDataset.clips, angle about y or None: not rotated)
@@ -40,7 +42,7 @@ def rotation_y(angle: float) -> np.ndarray:
 
 class ClipDataset(torch.utils.data.Dataset):
     def __init__(self, store_path, split: str, frames: int = 3, rotate: bool = True, shuffle_buffer: int = 512,
-                 seed: int = 0, shard: tuple[int, int] = (0, 1)):
+                 seed: int = 0, shard: tuple[int, int] = (0, 1), strides: tuple[int, ...] = (1,)):
         self.store_path, self.split, self.frames = str(store_path), split, frames
         self.rotate, self.shuffle_buffer, self.seed = rotate, shuffle_buffer, seed
         self._handles: tuple[int, Store, dict] | None = None  # (process id, its store, its open scenes)
@@ -50,13 +52,15 @@ class ClipDataset(torch.utils.data.Dataset):
             raise StoreError(f"{self.store_path} has no complete scenes in split {split!r}: build the store with "
                              f"`lfcc data` (dataset.num_{split} > 0) or point dataset.store at one that has them")
         self.particles = {sid: int(manifest[sid]["particles"]) for sid in self.scene_ids}
-        clips = [Clip(sid, n) for sid in self.scene_ids for n in range(manifest[sid]["frames"] - frames + 1)]
+        clips = [Clip(sid, n, s) for sid in self.scene_ids for s in strides
+                 for n in range(manifest[sid]["frames"] - (frames - 1) * s)]
         self.clips = clips[shard[0]::shard[1]]  # (rank, world size) under torchrun
         if not self.clips:  # else a training loop waits forever for its first sample
             longest = max(manifest[sid]["frames"] for sid in self.scene_ids)
-            raise UserInputError(f"{self.store_path}: no {split} clips: a clip takes {frames} frames "
-                                 f"(n, n+1, n+2), its {len(self.scene_ids)} scenes have at most {longest}; "
-                                 f"rebuild the store with a longer dataset.duration (at least {frames - 1} frame "
+            span = (frames - 1) * min(strides)
+            raise UserInputError(f"{self.store_path}: no {split} clips: a clip spans {span + 1} frames "
+                                 f"(n to n+{span}), its {len(self.scene_ids)} scenes have at most {longest}; "
+                                 f"rebuild the store with a longer dataset.duration (at least {span} frame "
                                  f"intervals, e.g. dataset.duration=1.0)")
 
     def __len__(self) -> int:
@@ -128,7 +132,7 @@ class ClipDataset(torch.utils.data.Dataset):
     def sample(self, clip: Clip, angle: float | None = None) -> dict:
         """The clip's frames, rotated about y by angle (None: as stored)."""
         s = self._scene(clip.scene_id)
-        span = slice(clip.frame, clip.frame + self.frames)
+        span = slice(clip.frame, clip.frame + (self.frames - 1) * clip.stride + 1, clip.stride)
         pos = s["group"]["positions"][span]
         vel = s["group"]["velocities"][span]
         box, normals, gravity = s["box"], s["normals"], s["gravity"]
@@ -140,6 +144,6 @@ class ClipDataset(torch.utils.data.Dataset):
         item |= {"box": torch.from_numpy(np.ascontiguousarray(box)),
                  "box_normals": torch.from_numpy(np.ascontiguousarray(normals)),
                  "viscosity": torch.tensor(s["viscosity"], dtype=torch.float32),
-                 "dt": s["dt"], "gravity": torch.from_numpy(np.ascontiguousarray(gravity)),
+                 "dt": s["dt"] * clip.stride, "gravity": torch.from_numpy(np.ascontiguousarray(gravity)),
                  "scene_id": clip.scene_id, "frame": clip.frame}
         return item

@@ -57,9 +57,14 @@ def lr_factor(iteration: int, total: int, schedule: str) -> float:
     return 0.5 ** sum(iteration >= m * total for m in marks)
 
 
+# keys added after checkpoints were first written, with the value that trains as those checkpoints did: a
+# checkpoint without the key resumes under that value
+ADDED_KEYS = {"train.frame_strides": [1], "model.time_step_input": False}
+
+
 def changed_keys(old_yaml: str, cfg) -> list[str]:
     """Keys whose value differs between a checkpoint's config and cfg, leaving out those safe to change."""
-    old = flatten(OmegaConf.to_container(OmegaConf.create(old_yaml or "{}")))
+    old = ADDED_KEYS | flatten(OmegaConf.to_container(OmegaConf.create(old_yaml or "{}")))
     new = flatten(OmegaConf.to_container(cfg, resolve=True))
     missing = object()
     return sorted(k for k in old.keys() | new.keys() if old.get(k, missing) != new.get(k, missing)
@@ -196,6 +201,14 @@ def check_radius(cfg) -> None:
                           f"imported data set's is its dx / 2): set model.particle_radius={other[0]:g}")
 
 
+def check_strides(cfg) -> None:
+    """Steps of several intervals need a network told which one it takes: refused before anything is trained."""
+    if list(cfg.train.frame_strides) != [1] and not cfg.model.time_step_input:
+        raise ConfigError(f"train.frame_strides={list(cfg.train.frame_strides)} trains steps of several intervals, "
+                          f"but this network does not take its time step as an input: set "
+                          f"model.time_step_input=true, or train.frame_strides=[1]")
+
+
 def train(cfg, run) -> Path:
     t = cfg.train
     rank, world = _distributed()
@@ -203,13 +216,14 @@ def train(cfg, run) -> Path:
     if cfg.model.precision != "fp32":  # bf16 applies have no backward (csrc/cconv/cconv.h)
         raise ConfigError(f"model.precision={cfg.model.precision} is for eval, rollout and sweeps: train with "
                           "model.precision=fp32 (the default) and pass model.precision=bf16 to those")
+    check_strides(cfg)
     check_radius(cfg)
     torch.manual_seed(t.seed)
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, eps=t.adam_eps)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: lr_factor(i, t.iterations, t.lr_schedule))
     data = ClipDataset(cfg.dataset.store, "train", frames=t.horizon + 1, shuffle_buffer=t.shuffle_buffer,
-                       seed=t.seed, shard=(rank, world))
+                       seed=t.seed, shard=(rank, world), strides=tuple(t.frame_strides))
     ckdir = model_dir(cfg)
     last = ckdir / "last.pt"
     fingerprint = data.fingerprint()
@@ -218,7 +232,9 @@ def train(cfg, run) -> Path:
     if state and rank == 0:
         print(f"lfcc train: resuming from {last} at iteration {start}")
     try:
-        valid = ClipDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1)
+        # at the longest stride: the interval a rollout steps at, so curves of 50-Hz and faster stores compare
+        valid = ClipDataset(cfg.dataset.store, "valid", rotate=False, shuffle_buffer=1,
+                            strides=(max(t.frame_strides),))
     except ValueError:
         valid = None
     if rank == 0 and start < t.iterations:

@@ -66,6 +66,12 @@ EXPERIMENTS = {
                                           "tracking.run_name": "paper_cpu"}),
     "paper_cpu_rest": (["dataset=paper_cpu_rest"], {"train.iterations": 3600, "train.validate_every": 300,
                                                     "train.input_noise": 0.0005, "tracking.run_name": "paper_cpu_rest"}),
+    "paper_cpu_rest_long": (["dataset=paper_cpu_rest"], {
+        "train.iterations": 5400, "train.validate_every": 300, "train.input_noise": 0.0005,
+        "tracking.run_name": "paper_cpu_rest_long"}),
+    "paper_cpu_substeps": (["dataset=paper_cpu_200hz"], {
+        "train.iterations": 3600, "train.validate_every": 300, "model.time_step_input": True,
+        "train.frame_strides": [1, 2, 4], "tracking.run_name": "paper_cpu_substeps"}),
     "viscosity_small": (["dataset=viscosity_small", "train=paper"], {
         "model.use_viscosity": True, "train.iterations": 5000, "train.batch_size": 2, "train.checkpoint_every": 500,
         "train.validate_every": 500, "train.shuffle_buffer": 256, "tracking.run_name": "viscosity_small"}),
@@ -77,7 +83,7 @@ def changed(cfg, base) -> dict:
     return {k: v for k, v in new.items() if old.get(k, object()) != v}
 
 
-def test_the_experiments_are_the_eleven_listed():
+def test_the_experiments_are_those_listed():
     assert sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
 
 

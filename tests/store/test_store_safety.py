@@ -30,9 +30,11 @@ def test_a_store_label_that_climbs_out_is_refused(tmp_path):
 def test_scenes_too_short_for_a_clip_say_so_instead_of_hanging(tmp_path):
     store = Store(tmp_path / "short.zarr").create("short", 1)
     store.write_scene("short-train-00000", "train", tiny_arrays(2), {"spec": {}}, 16)
-    with pytest.raises(UserInputError, match="no train clips: a clip takes 3 frames .* at most 2; .*"
+    with pytest.raises(UserInputError, match="no train clips: a clip spans 3 frames .* at most 2; .*"
                                              "longer dataset.duration"):
         ClipDataset(store.path, "train")
+    with pytest.raises(UserInputError, match="a clip spans 5 frames"):  # at a stride of 2
+        ClipDataset(store.path, "train", strides=(2,))
 
 
 @pytest.mark.slow

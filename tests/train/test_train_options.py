@@ -6,7 +6,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from conftest import run_lfcc, tiny_checkpoint
+from conftest import run_lfcc, tiny_checkpoint, train_args
 from pipeline.config import TrainConfig
 from pipeline.errors import ConfigError
 from pipeline.model.cconv_net import CConvNet
@@ -48,9 +48,8 @@ def test_a_longer_horizon_averages_the_loss_of_every_step(tiny_data):
 def test_training_with_a_horizon_and_noise_runs_and_records_them(tiny_data, tmp_path):
     _, store = tiny_data
     root = tmp_path / "out"
-    r = run_lfcc("train", f"dataset.store={store.path}", "dataset.name=tiny", "train.batch_size=1",
-                 "train.shuffle_buffer=4", "train.iterations=2", "train.validate_every=100", "tracking=off",
-                 "train.horizon=3", "train.input_noise=0.001", root=root)
+    r = run_lfcc(*train_args(store.path, "train.iterations=2", "train.horizon=3", "train.input_noise=0.001"),
+                 root=root)
     assert r.returncode == 0, r.stderr[-3000:]
     stored = load_checkpoint(tiny_checkpoint(root))["config"]
     assert "horizon: 3" in stored and "input_noise: 0.001" in stored
