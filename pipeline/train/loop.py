@@ -202,10 +202,11 @@ def check_radius(cfg) -> None:
 
 
 def check_strides(cfg) -> None:
-    """Steps of several intervals need a network told which one it takes: refused before anything is trained."""
+    """Steps of another interval than the store's need a network told which one it takes: refused before anything
+    is trained."""
     if list(cfg.train.frame_strides) != [1] and not cfg.model.time_step_input:
-        raise ConfigError(f"train.frame_strides={list(cfg.train.frame_strides)} trains steps of several intervals, "
-                          f"but this network does not take its time step as an input: set "
+        raise ConfigError(f"train.frame_strides={list(cfg.train.frame_strides)} trains steps of an interval other than "
+                          f"the store's frame interval, but this network does not take its time step as an input: set "
                           f"model.time_step_input=true, or train.frame_strides=[1]")
 
 

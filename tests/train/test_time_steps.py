@@ -72,10 +72,13 @@ def test_frame_strides_that_are_not_distinct_positive_numbers_are_refused(stride
         TrainConfig(frame_strides=strides)
 
 
-def test_strides_without_the_time_step_input_are_one_line_and_exit_2(out_root):
-    r = run_lfcc("train", "train.frame_strides=[1,2]")
+@pytest.mark.parametrize("strides", ["[1,2]", "[2]"])
+def test_strides_without_the_time_step_input_are_one_line_and_exit_2(out_root, strides):
+    r = run_lfcc("train", f"train.frame_strides={strides}")
     assert r.returncode == 2, r.stderr
-    assert "set model.time_step_input=true, or train.frame_strides=[1]" in r.stderr.strip().splitlines()[-1]
+    line = r.stderr.strip().splitlines()[-1]
+    assert "an interval other than the store's" in line
+    assert "set model.time_step_input=true, or train.frame_strides=[1]" in line
 
 
 def test_a_checkpoint_from_before_the_keys_resumes_and_a_changed_stride_does_not():
