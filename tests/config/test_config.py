@@ -69,9 +69,9 @@ EXPERIMENTS = {
     "paper_cpu_rest_long": (["dataset=paper_cpu_rest"], {
         "train.iterations": 5400, "train.validate_every": 300, "train.input_noise": 0.0005,
         "tracking.run_name": "paper_cpu_rest_long"}),
-    "paper_cpu_stable": (["dataset=paper_cpu_rest"], {
+    "paper_cpu_rest_h3": (["dataset=paper_cpu_rest"], {
         "train.iterations": 3600, "train.validate_every": 300, "train.input_noise": 0.0005, "train.horizon": 3,
-        "tracking.run_name": "paper_cpu_stable"}),
+        "tracking.run_name": "paper_cpu_rest_h3"}),
     "paper_cpu_substeps": (["dataset=paper_cpu_200hz"], {
         "train.iterations": 3600, "train.validate_every": 300, "model.time_step_input": True,
         "train.frame_strides": [1, 2, 4], "tracking.run_name": "paper_cpu_substeps"}),
