@@ -202,8 +202,8 @@ def check_radius(cfg) -> None:
 
 
 def check_strides(cfg) -> None:
-    """Steps of another interval than the store's need a network told which one it takes: refused before anything
-    is trained."""
+    """Steps of an interval other than the store's need a network told which one it takes: refused before
+    anything is trained."""
     if list(cfg.train.frame_strides) != [1] and not cfg.model.time_step_input:
         raise ConfigError(f"train.frame_strides={list(cfg.train.frame_strides)} trains steps of an interval other than "
                           f"the store's frame interval, but this network does not take its time step as an input: set "
